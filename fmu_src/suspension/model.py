@@ -1,0 +1,391 @@
+"""Suspension model data: what a `models/*.toml` file holds, loaded and validated.
+
+A model is pure data (SI units, chassis frame, design position). `load_model` reads a file and
+checks every rule that can be checked on the data alone; `suspension.mechanism` adds the checks
+that need the equations (assembly at design position, degrees of freedom, reach of the travel).
+"""
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+import math
+import re
+import tomllib
+
+import numpy as np
+
+from .quantities import ModelError, quantity, table, where
+
+JOINT_TYPES = {
+    # type: (number of constraints, keys it needs beyond point)
+    "spherical": (3, ()),
+    "revolute": (5, ("axis",)),
+    "universal": (4, ("axis", "other_axis")),
+    "fixed": (6, ()),
+    "inline": (2, ("axis",)),
+    "link": (1, ("other_point",)),
+    "wheel_bearing": (6, ("axis",)),
+}
+
+CHASSIS = "chassis"
+NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+@dataclass(frozen=True)
+class Body:
+    name: str
+    mass: float  # kg
+    com: tuple  # m, chassis frame
+    inertia: tuple  # 3x3 kg*m^2 about com, in the body axes
+    axes: tuple  # 3x3: rows are the body X, Y, Z axes in chassis coordinates
+
+    def inertia_chassis(self):
+        """Inertia tensor about the mass centre in chassis axes (design orientation)."""
+        a = np.array(self.axes)
+        return a.T @ np.array(self.inertia) @ a
+
+
+@dataclass(frozen=True)
+class Joint:
+    name: str
+    type: str
+    body: str  # reactions are reported as acting ON this body
+    other: str
+    point: str  # name of a point
+    axis: tuple | None = None  # unit vector, chassis frame
+    other_axis: tuple | None = None
+    other_point: str | None = None
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class Stop:
+    length: float  # m: the stop acts beyond this spring length
+    stiffness: float  # N/m
+
+
+@dataclass(frozen=True)
+class Spring:
+    name: str
+    body: str
+    point: str
+    other: str
+    other_point: str
+    free_length: float  # m
+    stiffness: float | None = None  # N/m, linear
+    table: tuple | None = None  # ((deflection m...), (force N...)) compression positive
+    bump_stop: Stop | None = None
+    rebound_stop: Stop | None = None
+
+
+@dataclass(frozen=True)
+class Damper:
+    name: str
+    body: str
+    point: str
+    other: str
+    other_point: str
+    bump: float | tuple  # N*s/m, or ((speed m/s...), (force N...)) table, speed >= 0
+    rebound: float | tuple
+
+
+@dataclass(frozen=True)
+class Tyre:
+    name: str
+    body: str
+    radius: float  # m, unloaded
+    stiffness: float  # N/m
+    damping: float  # N*s/m
+
+
+@dataclass(frozen=True)
+class Model:
+    name: str
+    description: str
+    origin: str
+    source_file: str
+    gravity: float  # m/s^2, along -Z
+    points: dict  # name -> (x, y, z) m
+    bodies: dict  # name -> Body
+    joints: dict  # name -> Joint (file order)
+    springs: dict
+    dampers: dict
+    tyre: Tyre
+    travel: tuple  # (min, max) m, wheel-centre Z relative to design
+    text: str = field(default="", repr=False)  # the file's bytes, for build hashes
+
+    @property
+    def wheel_joint(self):
+        return next(j for j in self.joints.values() if j.type == "wheel_bearing")
+
+    def point(self, name):
+        return np.array(self.points[name], dtype=float)
+
+    def replace(self, **changes):
+        return replace(self, **changes)
+
+
+def load_model(path):
+    """Read and validate a model file; raise ModelError naming file, key, value and rule."""
+    path = Path(path)
+    text = path.read_text(encoding="utf-8")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ModelError(f"{path}: not valid TOML: {exc}") from None
+    model = parse_model(data, str(path), text)
+    from .mechanism import check_mechanism  # the equation-level rules
+
+    check_mechanism(model)
+    return model
+
+
+def parse_model(data, path="<model>", text=""):
+    """Build a Model from parsed TOML data, checking the rules that need no equations."""
+    _require_tables(data, path, ("model", "gravity", "points", "bodies", "joints", "forces", "travel"))
+    meta = data["model"]
+    name = meta.get("name")
+    if not isinstance(name, str) or not NAME.match(name):
+        raise ModelError(f"{where(path, 'model')}.name = {name!r}: must match {NAME.pattern}")
+    gravity = quantity(data["gravity"].get("g"), "acceleration", path, "gravity.g")
+    if not gravity >= 0:
+        raise ModelError(f"{where(path, 'gravity.g')} = {gravity}: gravity must not be negative")
+    points = {k: tuple(quantity(v, "length", path, f"points.{k}", shape=3))
+              for k, v in data["points"].items()}
+    bodies = {k: _body(k, v, points, path) for k, v in data["bodies"].items()}
+    if CHASSIS in bodies:
+        raise ModelError(f"{where(path, 'bodies.chassis')}: 'chassis' is the ground body and is not declared")
+    joints = {k: _joint(k, v, points, bodies, path) for k, v in data["joints"].items()}
+    springs, dampers, tyres = {}, {}, {}
+    for k, v in data["forces"].items():
+        kind = v.get("type") if isinstance(v, dict) else None
+        parse = {"spring": _spring, "damper": _damper, "tyre": _tyre}.get(kind)
+        if parse is None:
+            raise ModelError(f"{where(path, f'forces.{k}')}.type = {kind!r}: must be spring, damper or tyre")
+        {"spring": springs, "damper": dampers, "tyre": tyres}[kind][k] = parse(k, v, points, bodies, path)
+    bearings = [j for j in joints.values() if j.type == "wheel_bearing"]
+    if len(bearings) != 1:
+        raise ModelError(f"{where(path, 'joints')}: {len(bearings)} wheel_bearing joints: "
+                         "a corner has exactly one")
+    if len(tyres) != 1:
+        raise ModelError(f"{where(path, 'forces')}: {len(tyres)} tyres: a corner has exactly one")
+    tyre = next(iter(tyres.values()))
+    if tyre.body != bearings[0].body:
+        raise ModelError(f"{where(path, f'forces.{tyre.name}')}.body = {tyre.body!r}: the tyre "
+                         f"sits on the wheel of the wheel_bearing ({bearings[0].body!r})")
+    _check_wheel_balanced(bodies[bearings[0].body], bearings[0], points, path)
+    travel = (quantity(data["travel"].get("min"), "length", path, "travel.min"),
+              quantity(data["travel"].get("max"), "length", path, "travel.max"))
+    if not travel[0] < 0 < travel[1]:
+        raise ModelError(f"{where(path, 'travel')} = {travel}: needs min < 0 < max")
+    return Model(name=name, description=str(meta.get("description", "")),
+                 origin=str(meta.get("origin", "")), source_file=path, gravity=gravity,
+                 points=points, bodies=bodies, joints=joints, springs=springs,
+                 dampers=dampers, tyre=tyre, travel=travel, text=text)
+
+
+def _require_tables(data, path, keys):
+    for key in keys:
+        if not isinstance(data.get(key), dict):
+            raise ModelError(f"{where(path, key)}: the section is missing")
+
+
+def _point_name(name, points, path, key):
+    if not isinstance(name, str) or name not in points:
+        raise ModelError(f"{where(path, key)} = {name!r}: not a point of [points] "
+                         f"(known: {sorted(points)})")
+    return name
+
+
+def _body_name(name, bodies, path, key, allow_chassis=True):
+    if allow_chassis and name == CHASSIS:
+        return name
+    if not isinstance(name, str) or name not in bodies:
+        known = sorted(bodies) + ([CHASSIS] if allow_chassis else [])
+        raise ModelError(f"{where(path, key)} = {name!r}: unknown body (known: {known})")
+    return name
+
+
+def _body(name, raw, points, path):
+    key = f"bodies.{name}"
+    if not NAME.match(name):
+        raise ModelError(f"{where(path, key)}: body name must match {NAME.pattern}")
+    mass = quantity(raw.get("mass"), "mass", path, f"{key}.mass")
+    if not mass > 0:
+        raise ModelError(f"{where(path, key)}.mass = {mass} kg: mass must be positive")
+    com_raw = raw.get("com")
+    if isinstance(com_raw, str):
+        com = points[_point_name(com_raw, points, path, f"{key}.com")]
+    else:
+        com = tuple(quantity(com_raw, "length", path, f"{key}.com", shape=3))
+    ixx, iyy, izz, ixy, ixz, iyz = quantity(raw.get("inertia"), "inertia", path, f"{key}.inertia", shape=6)
+    inertia = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+    principal = np.linalg.eigvalsh(inertia)
+    if not principal[0] > 0:
+        raise ModelError(f"{where(path, key)}.inertia = {[ixx, iyy, izz, ixy, ixz, iyz]} kg*m^2: "
+                         f"not positive definite (principal moments {principal.round(9).tolist()})")
+    a, b, c = principal
+    if c > a + b + 1e-12 * c:
+        raise ModelError(f"{where(path, key)}.inertia = {[ixx, iyy, izz, ixy, ixz, iyz]} kg*m^2: "
+                         f"principal moments {principal.round(9).tolist()} break the triangle "
+                         f"inequality ({c:.6g} > {a:.6g} + {b:.6g}): no rigid body has them")
+    axes = np.eye(3)
+    if "axes" in raw:
+        axes = np.array(quantity(raw["axes"], "dimensionless", path, f"{key}.axes", shape=(3, 3)))
+        if not np.allclose(axes @ axes.T, np.eye(3), atol=1e-9) or np.linalg.det(axes) < 0:
+            raise ModelError(f"{where(path, key)}.axes = {axes.tolist()}: rows must be orthonormal "
+                             "and right-handed (the body X, Y, Z axes in chassis coordinates)")
+    return Body(name=name, mass=mass, com=tuple(com), inertia=tuple(map(tuple, inertia)),
+                axes=tuple(map(tuple, axes)))
+
+
+def _direction(raw, start, points, path, key):
+    """An axis: a point name (from `start` towards it) or a vector quantity."""
+    if isinstance(raw, str):
+        end = np.array(points[_point_name(raw, points, path, key)]) - np.array(points[start])
+    else:
+        end = np.array(quantity(raw, "dimensionless", path, key, shape=3))
+    norm = float(np.linalg.norm(end))
+    if not norm > 1e-9:
+        raise ModelError(f"{where(path, key)} = {raw!r}: the axis has zero length")
+    return tuple(end / norm)
+
+
+def _joint(name, raw, points, bodies, path):
+    key = f"joints.{name}"
+    if not NAME.match(name):
+        raise ModelError(f"{where(path, key)}: joint name must match {NAME.pattern}")
+    kind = raw.get("type")
+    if kind not in JOINT_TYPES:
+        raise ModelError(f"{where(path, key)}.type = {kind!r}: must be one of {sorted(JOINT_TYPES)}")
+    body = _body_name(raw.get("body"), bodies, path, f"{key}.body", allow_chassis=False)
+    other = _body_name(raw.get("other"), bodies, path, f"{key}.other")
+    if other == body:
+        raise ModelError(f"{where(path, key)}.other = {other!r}: a joint connects two different bodies")
+    point = _point_name(raw.get("point"), points, path, f"{key}.point")
+    fields = {}
+    for extra in JOINT_TYPES[kind][1]:
+        if extra not in raw:
+            raise ModelError(f"{where(path, key)}: a {kind} joint needs '{extra}'")
+        if extra == "other_point":
+            fields[extra] = _point_name(raw[extra], points, path, f"{key}.{extra}")
+        else:
+            fields[extra] = _direction(raw[extra], point, points, path, f"{key}.{extra}")
+    if kind == "universal" and abs(float(np.dot(fields["axis"], fields["other_axis"]))) > 1e-9:
+        raise ModelError(f"{where(path, key)}: universal joint axes must be at right angles "
+                         f"(cosine {np.dot(fields['axis'], fields['other_axis']):.3g})")
+    if kind == "link":
+        length = float(np.linalg.norm(np.subtract(points[fields["other_point"]], points[point])))
+        if not length > 1e-6:
+            raise ModelError(f"{where(path, key)}: link length {length} m must be positive")
+    return Joint(name=name, type=kind, body=body, other=other, point=point,
+                 description=str(raw.get("description", "")), **fields)
+
+
+def _ends(name, raw, points, bodies, path, key):
+    body = _body_name(raw.get("body"), bodies, path, f"{key}.body", allow_chassis=False)
+    other = _body_name(raw.get("other"), bodies, path, f"{key}.other")
+    point = _point_name(raw.get("point"), points, path, f"{key}.point")
+    other_point = _point_name(raw.get("other_point"), points, path, f"{key}.other_point")
+    length = float(np.linalg.norm(np.subtract(points[point], points[other_point])))
+    if not length > 1e-6:
+        raise ModelError(f"{where(path, key)}: the two ends coincide (length {length} m)")
+    return dict(name=name, body=body, other=other, point=point, other_point=other_point)
+
+
+def _positive(value, path, key, unit):
+    if not value > 0:
+        raise ModelError(f"{where(path, key)} = {value} {unit}: must be positive")
+    return value
+
+
+def _stop(raw, path, key):
+    if raw is None:
+        return None
+    length = _positive(quantity(raw.get("length"), "length", path, f"{key}.length"), path, f"{key}.length", "m")
+    k = _positive(quantity(raw.get("stiffness"), "stiffness", path, f"{key}.stiffness"), path, f"{key}.stiffness", "N/m")
+    return Stop(length, k)
+
+
+def _spring(name, raw, points, bodies, path):
+    key = f"forces.{name}"
+    ends = _ends(name, raw, points, bodies, path, key)
+    free = _positive(quantity(raw.get("free_length"), "length", path, f"{key}.free_length"),
+                     path, f"{key}.free_length", "m")
+    stiffness = tab = None
+    if ("stiffness" in raw) == ("table" in raw):
+        raise ModelError(f"{where(path, key)}: give exactly one of 'stiffness' or 'table'")
+    if "stiffness" in raw:
+        stiffness = quantity(raw["stiffness"], "stiffness", path, f"{key}.stiffness")
+        if not stiffness >= 0:
+            raise ModelError(f"{where(path, key)}.stiffness = {stiffness} N/m: must not be negative")
+    else:
+        x, y = table(raw["table"], "length", "force", path, f"{key}.table")
+        if any(b < a for a, b in zip(y, y[1:])):
+            raise ModelError(f"{where(path, key)}.table.y = {y}: spring force must not decrease "
+                             "with compression")
+        tab = (tuple(x), tuple(y))
+    bump = _stop(raw.get("bump_stop"), path, f"{key}.bump_stop")
+    rebound = _stop(raw.get("rebound_stop"), path, f"{key}.rebound_stop")
+    if bump and rebound and not bump.length < rebound.length:
+        raise ModelError(f"{where(path, key)}: bump stop length {bump.length} m must be below "
+                         f"rebound stop length {rebound.length} m")
+    return Spring(free_length=free, stiffness=stiffness, table=tab, bump_stop=bump,
+                  rebound_stop=rebound, **ends)
+
+
+def _damping(raw, name, path, key):
+    if name in raw:
+        c = quantity(raw[name], "damping", path, f"{key}.{name}")
+        if not c >= 0:
+            raise ModelError(f"{where(path, key)}.{name} = {c} N*s/m: must not be negative")
+        return c
+    tab_key = f"{name}_table"
+    if tab_key not in raw:
+        raise ModelError(f"{where(path, key)}: needs '{name}' or '{tab_key}'")
+    x, y = table(raw[tab_key], "velocity", "force", path, f"{key}.{tab_key}")
+    if x[0] < 0 or any(v < 0 for v in y):
+        raise ModelError(f"{where(path, key)}.{tab_key}: speeds and forces are magnitudes (>= 0)")
+    return (tuple(x), tuple(y))
+
+
+def _damper(name, raw, points, bodies, path):
+    key = f"forces.{name}"
+    ends = _ends(name, raw, points, bodies, path, key)
+    return Damper(bump=_damping(raw, "bump", path, key), rebound=_damping(raw, "rebound", path, key), **ends)
+
+
+def _tyre(name, raw, points, bodies, path):
+    key = f"forces.{name}"
+    body = _body_name(raw.get("body"), bodies, path, f"{key}.body", allow_chassis=False)
+    radius = _positive(quantity(raw.get("radius"), "length", path, f"{key}.radius"), path, f"{key}.radius", "m")
+    k = _positive(quantity(raw.get("stiffness"), "stiffness", path, f"{key}.stiffness"), path, f"{key}.stiffness", "N/m")
+    c = quantity(raw.get("damping"), "damping", path, f"{key}.damping")
+    if not c >= 0:
+        raise ModelError(f"{where(path, key)}.damping = {c} N*s/m: must not be negative")
+    return Tyre(name=name, body=body, radius=radius, stiffness=k, damping=c)
+
+
+def _check_wheel_balanced(wheel, bearing, points, path):
+    """The spin angle stays out of the equations only for a balanced, axisymmetric wheel."""
+    key = f"bodies.{wheel.name}"
+    axis = np.array(bearing.axis)
+    offset = np.subtract(wheel.com, points[bearing.point])
+    off_axis = float(np.linalg.norm(offset - axis * np.dot(offset, axis)))
+    if off_axis > 1e-6:
+        raise ModelError(f"{where(path, key)}.com: the wheel's mass centre is {off_axis:.3g} m off "
+                         f"the spin axis of joint {bearing.name!r}; limit 1e-6 m (balanced wheel)")
+    inertia = wheel.inertia_chassis()
+    spin = float(axis @ inertia @ axis)
+    transverse = inertia - spin * np.outer(axis, axis)
+    # Axisymmetric: I = It (1 - a a^T) + Is a a^T.
+    it = (np.trace(inertia) - spin) / 2.0
+    expected = it * (np.eye(3) - np.outer(axis, axis))
+    err = float(np.abs(transverse - expected).max())
+    if err > 1e-6 * max(it, spin):
+        raise ModelError(f"{where(path, key)}.inertia: not axisymmetric about the spin axis of "
+                         f"joint {bearing.name!r} (deviation {err:.3g} kg*m^2, limit "
+                         f"{1e-6 * max(it, spin):.3g}): the spinning wheel must be balanced")
+
+
+def finite(value):
+    return isinstance(value, float) and math.isfinite(value)

@@ -168,9 +168,6 @@ COSIMULATION_FLAGS = (
 #: Attributes of DefaultExperiment, in schema order.
 DEFAULT_EXPERIMENT_ATTRIBUTES = ("startTime", "stopTime", "tolerance", "stepSize")
 
-#: Optional attributes of fmiModelDescription that are kept from pythonfmu's XML when present.
-KEPT_MODEL_ATTRIBUTES = ("author", "copyright", "license")
-
 #: One part of a structured name (FMI 2.0, section 2.2.9): an identifier with optional array
 #: indices, or a quoted name.
 _NAME_PART = r"(?:[A-Za-z_][A-Za-z0-9_]*|'[^'\\]+')(?:\[[0-9]+(?:,[0-9]+)*\])?"
@@ -247,6 +244,8 @@ def complete(
     )
     if guid is None:
         guid = guid_for(_serialize(description_root))
+    if not isinstance(guid, str) or not guid.strip():
+        raise ValueError(f"guid must be a non-empty string or None, got {guid!r}")
     _check_text("guid", guid)
     description_root.set("guid", guid)
     return _serialize(description_root)
@@ -639,16 +638,22 @@ def _model_description(
             raise ValueError(f"{what} must be a non-empty string, got {text!r}")
         _check_text(what, text)
 
-    attributes = {"fmiVersion": "2.0", "modelName": model_name, "guid": guid, "description": description}
-    for name in KEPT_MODEL_ATTRIBUTES[:1]:
-        if root.get(name):
-            attributes[name] = root.get(name)
-    attributes["version"] = version
-    for name in KEPT_MODEL_ATTRIBUTES[1:]:
-        if root.get(name):
-            attributes[name] = root.get(name)
-    attributes["generationTool"] = generation_tool
-    attributes["variableNamingConvention"] = "structured"
+    # The attribute order of fmi2ModelDescription.xsd; author, copyright and license are
+    # kept from pythonfmu's XML (the slave's class attributes) when it has them.
+    given = {
+        "fmiVersion": "2.0",
+        "modelName": model_name,
+        "guid": guid,
+        "description": description,
+        "author": root.get("author"),
+        "version": version,
+        "copyright": root.get("copyright"),
+        "license": root.get("license"),
+        "generationTool": generation_tool,
+        "variableNamingConvention": "structured",
+    }
+    # guid is required; it may still be "" here and is set by the caller.
+    attributes = {name: value for name, value in given.items() if value or name == "guid"}
     description_root = ET.Element("fmiModelDescription", attributes)
 
     description_root.append(_co_simulation(root.find("CoSimulation"), capabilities))

@@ -9,7 +9,7 @@ only sets the values gets a zero-order hold.
 The equation of motion is the 1-degree-of-freedom reduction of the Newton-Euler equations of
 all bodies: s'' = sum_k a_k(s) x_k, with the load basis x (speed squared, spin terms, gravity,
 tyre and element forces) and coefficients a_k tabulated by `suspension.tables`. Integration is
-classical Runge-Kutta with a fixed maximum internal step, split where the tyre lifts off or
+sixth-order Runge-Kutta (Butcher) with a fixed maximum internal step, split where the tyre lifts off or
 lands or a stop starts or stops touching, so accuracy does not depend on how a caller splits
 time. Reactions are linear in the same basis and are computed when outputs are asked for.
 """
@@ -22,9 +22,15 @@ from scipy.optimize import brentq
 from .forces import DamperLaw, SpringLaw, tyre_force
 from .tables import Tables
 
-DEFAULT_MAX_STEP = 5e-4  # s, internal Runge-Kutta step (convergence tests check it)
+DEFAULT_MAX_STEP = 1e-3  # s, internal Runge-Kutta step (convergence tests check it)
 MAX_ADVANCE = 100.0  # s: one advance longer than this is refused as absurd
 EVENT_BISECTIONS = 12  # switch located to max_step / 4096
+
+# Butcher's 7-stage 6th-order Runge-Kutta: (c_i, a_ij) per stage after the first, and b.
+_RK6_STAGES = ((1 / 3, (1 / 3,)), (2 / 3, (0.0, 2 / 3)), (1 / 3, (1 / 12, 1 / 3, -1 / 12)),
+               (1 / 2, (-1 / 16, 9 / 8, -3 / 16, -3 / 8)), (1 / 2, (0.0, 9 / 8, -3 / 8, -3 / 4, 1 / 2)),
+               (1.0, (9 / 44, -9 / 11, 63 / 44, 18 / 11, 0.0, -16 / 11)))
+_RK6_B = (11 / 120, 0.0, 27 / 40, 27 / 40, -4 / 15, -4 / 15, 11 / 120)
 
 # name: (unit, description)
 INPUTS = {
@@ -146,46 +152,75 @@ class Corner:
             x.append(law(sc[na + ne + ns + j] * sd))
         return sc, x
 
-    def _accel(self, s, sd, tau, hold):
-        sc, x = self._loads(s, sd, tau, hold)
-        return sum(a * v for a, v in zip(sc, x))
+    def _rhs(self, s, sd, tau, hold):
+        """Travel acceleration and the regime (tyre contact, stops touching) at one point.
 
-    def _regime(self, s, sd, tau, hold):
-        """What makes the right-hand side non-smooth: tyre contact, stops touching."""
-        sc, x = self._loads(s, sd, tau, hold)
-        flags = [x[5] > 0.0]
+        The hot path: plain floats and one pass, no lists beyond the table row.
+        """
+        if not (self.s_min <= s <= self.s_max):
+            raise TravelError(f"travel {s:+.6g} m is beyond the reach of the mechanism "
+                              f"({self.s_min:+.6g} .. {self.s_max:+.6g} m) at t = {self.t + tau:.6g} s")
+        zr, dzr, p, pd, zc, vc, ac, fx, fy = hold
+        p += pd * tau
+        vc += ac * tau
+        sc = self.tables.scalars(s)
+        penetration = self.ground_z + zr + dzr * tau - (zc + (vc - 0.5 * ac * tau) * tau + self.z_wc0 + s - self.radius)
+        regime = 0
+        fz = 0.0
+        if penetration > 0.0:
+            fz = self.k_t * penetration + self.c_t * (dzr - vc - sd)
+            if fz > 0.0:
+                regime = 1
+            else:
+                fz = 0.0
+        rho = self.radius - penetration
+        acc = (sc[0] * sd * sd + sc[1] * p * sd + sc[2] * pd + sc[3] * p * p + sc[4] * (self.g + ac)
+               + sc[5] * fz + (sc[6] + sc[7] * rho) * fx + (sc[8] + sc[9] * rho) * fy)
+        bit = 2
         for j, law in enumerate(self.springs):
-            flags += law.regime(sc[self.na + j])
-        return tuple(flags)
+            length = sc[self.na + j]
+            acc += sc[10 + j] * law(length)
+            bump, rebound = law.regime(length)
+            regime |= (bit if bump else 0) | (2 * bit if rebound else 0)
+            bit *= 4
+        base = self.na + self.ne + self.ns
+        for j, law in enumerate(self.dampers):
+            acc += sc[10 + self.ns + j] * law(sc[base + j] * sd)
+        return acc, regime
 
-    def _rk4(self, s, sd, tau, h, hold):
-        f = self._accel
-        a1 = f(s, sd, tau, hold)
-        s2, v2 = s + 0.5 * h * sd, sd + 0.5 * h * a1
-        a2 = f(s2, v2, tau + 0.5 * h, hold)
-        s3, v3 = s + 0.5 * h * v2, sd + 0.5 * h * a2
-        a3 = f(s3, v3, tau + 0.5 * h, hold)
-        s4, v4 = s + h * v3, sd + h * a3
-        a4 = f(s4, v4, tau + h, hold)
-        return (s + h * (sd + 2.0 * v2 + 2.0 * v3 + v4) / 6.0,
-                sd + h * (a1 + 2.0 * a2 + 2.0 * a3 + a4) / 6.0)
+    def _step(self, s, sd, a1, tau, h, hold):
+        """One Runge-Kutta step (Butcher's 7-stage 6th order) from (s, sd) with s'' = a1."""
+        f = self._rhs
+        v, a = [sd], [a1]
+        for (ci, row) in _RK6_STAGES:
+            si = s + h * sum(r * vj for r, vj in zip(row, v))
+            vi = sd + h * sum(r * aj for r, aj in zip(row, a))
+            v.append(vi)
+            a.append(f(si, vi, tau + ci * h, hold)[0])
+        return (s + h * sum(b * vj for b, vj in zip(_RK6_B, v)),
+                sd + h * sum(b * aj for b, aj in zip(_RK6_B, a)))
 
-    def _substep(self, s, sd, tau, h, hold):
-        """One internal step, split at a regime switch (lift-off, landing, stop contact)."""
-        before = self._regime(s, sd, tau, hold)
-        s1, sd1 = self._rk4(s, sd, tau, h, hold)
-        if self._regime(s1, sd1, tau + h, hold) == before:
-            return s1, sd1
+    def _substep(self, s, sd, start, tau, h, hold):
+        """One internal step, split where the regime switches (lift-off, landing, a stop).
+
+        `start` is (s'', regime) at the step's start; returns the state and that pair at its end.
+        """
+        s1, sd1 = self._step(s, sd, start[0], tau, h, hold)
+        end = self._rhs(s1, sd1, tau + h, hold)
+        if end[1] == start[1]:
+            return s1, sd1, end
         lo, hi = 0.0, 1.0
         for _ in range(EVENT_BISECTIONS):
             mid = 0.5 * (lo + hi)
-            sm, sdm = self._rk4(s, sd, tau, mid * h, hold)
-            if self._regime(sm, sdm, tau + mid * h, hold) == before:
+            sm, sdm = self._step(s, sd, start[0], tau, mid * h, hold)
+            if self._rhs(sm, sdm, tau + mid * h, hold)[1] == start[1]:
                 lo = mid
             else:
                 hi = mid
-        s, sd = self._rk4(s, sd, tau, hi * h, hold)
-        return self._rk4(s, sd, tau + hi * h, (1.0 - hi) * h, hold)
+        sm, sdm = self._step(s, sd, start[0], tau, hi * h, hold)
+        mid_start = self._rhs(sm, sdm, tau + hi * h, hold)
+        s1, sd1 = self._step(sm, sdm, mid_start[0], tau + hi * h, (1.0 - hi) * h, hold)
+        return s1, sd1, self._rhs(s1, sd1, tau + h, hold)
 
     def advance(self, t_end):
         """Integrate from the current time to `t_end`; on error the state is left unchanged."""
@@ -198,8 +233,9 @@ class Corner:
         h = step / n
         hold = self._hold()
         s, sd = self.s, self.sd
+        state = self._rhs(s, sd, 0.0, hold)
         for i in range(n):
-            s, sd = self._substep(s, sd, i * h, h, hold)
+            s, sd, state = self._substep(s, sd, state, i * h, h, hold)
         if not (math.isfinite(s) and math.isfinite(sd)):
             raise InputError(f"integration diverged at t = {t_end:.6g} s (travel {s}, rate {sd})")
         self._check_travel(s, f"travel at t = {t_end:.6g} s")
@@ -226,7 +262,7 @@ class Corner:
     def equilibrium(self):
         """Travel (m) of static equilibrium for the present inputs (zero speeds)."""
         hold = self._hold()[:2] + (0.0, 0.0) + self._hold()[4:5] + (0.0, 0.0) + self._hold()[7:]
-        f = lambda s: self._accel(s, 0.0, 0.0, hold)
+        f = lambda s: self._rhs(s, 0.0, 0.0, hold)[0]
         lo, hi = self.s_min, self.s_max
         if f(lo) * f(hi) > 0:
             raise TravelError(f"no static equilibrium within travel {lo:+.4g} .. {hi:+.4g} m for "

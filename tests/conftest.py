@@ -1,0 +1,38 @@
+"""Shared fixtures: the shipped models, loaded once, and their corners (tables take a second)."""
+
+import functools
+import pathlib
+import sys
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+MODELS = ROOT / "models"
+sys.path.insert(0, str(ROOT / "fmu_src"))
+
+from suspension.corner import Corner  # noqa: E402
+from suspension.model import load_model  # noqa: E402
+
+MODEL_NAMES = ("swing_arm", "double_wishbone", "hmmwv_front")
+
+
+@functools.lru_cache(maxsize=None)
+def model(name):
+    return load_model(MODELS / f"{name}.toml")
+
+
+@functools.lru_cache(maxsize=None)
+def _tables(name):
+    return Corner(model(name)).tables
+
+
+def corner(name, **kwargs):
+    """A fresh corner of a shipped model (tables shared between calls)."""
+    return Corner(model(name), tables=_tables(name), **kwargs)
+
+
+@pytest.fixture(params=MODEL_NAMES)
+def model_name(request):
+    if not (MODELS / f"{request.param}.toml").exists():
+        pytest.skip(f"models/{request.param}.toml is not there yet")
+    return request.param

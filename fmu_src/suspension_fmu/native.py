@@ -1,0 +1,223 @@
+"""Put the project's native shim into an unzipped pythonfmu FMU (Linux x86_64).
+
+pythonfmu's ``binaries/linux64/<modelIdentifier>.so`` only works inside a Python process: it
+leaves the Python C-API undefined, sees no virtual environment, aborts the process at exit and
+never returns fmi2Error for a Python error. :func:`install_shim` compiles the small C library in
+``native/fmi2_shim.c`` and puts it in front of that binary:
+
+``binaries/linux64/<id>.so``
+    the shim: exports the FMI 2.0 co-simulation API and forwards every call;
+``binaries/linux64/<id>_pythonfmu.so``
+    pythonfmu's binary, renamed, unchanged;
+``resources/python_env.txt``
+    what the shim needs to run the FMU in a non-Python host: the libpython of the interpreter
+    that built the FMU and the ``sys.path`` of its environment (see :func:`python_environment`).
+
+``binaries/win64`` is left untouched. The FMU keeps depending on the Python installation and
+virtual environment that built it (as every pythonfmu FMU does); ``python_env.txt`` records where
+they are.
+
+The file format of ``python_env.txt`` (UTF-8, one ``key=value`` per line, ``#`` comments):
+
+=================  ========================================================================
+``format``         ``1``
+``real_binary``    pythonfmu's binary, relative to the FMU root
+``libpython``      absolute path of the shared libpython to load when the host has none
+``home``           ``sys.base_prefix`` (PYTHONHOME while the shim initialises Python)
+``executable``     ``sys.executable`` (named in the "pip install" hint for a missing module)
+``python_version`` ``platform.python_version()``
+``path``           repeated: ``sys.path`` entries of the interpreter, in order
+``site``           repeated: site-packages directories (``.pth`` files are processed)
+=================  ========================================================================
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import shutil
+import site
+import subprocess
+import sys
+import sysconfig
+import tempfile
+from pathlib import Path
+
+NATIVE_DIR = Path(__file__).with_name("native")
+"""Folder of the shim's C sources (shipped as package data)."""
+
+SHIM_SOURCES = ("fmi2_shim.c",)
+SHIM_HEADERS = ("fmi2_abi.h",)
+ENV_FILE_NAME = "python_env.txt"
+REAL_BINARY_SUFFIX = "_pythonfmu"
+
+# Fixed flags: the same sources and compiler give the same bytes. The sources are compiled
+# from a temporary directory under relative names, without debug information and with that
+# directory mapped away (-ffile-prefix-map), so no temporary path ends up in the binary; -s
+# drops the static symbol table; the build id is a hash of the contents.
+CFLAGS = ("-std=c11", "-O2", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra")
+LDFLAGS = ("-shared", "-s", "-Wl,-Bsymbolic", "-Wl,--hash-style=gnu", "-Wl,--build-id=sha1")
+LIBS = ("-ldl", "-lpthread")
+
+
+def find_compiler() -> str:
+    """Return the path of the C compiler: ``$CC`` if set, else ``cc``.
+
+    Raises:
+        RuntimeError: if the compiler is not found.
+    """
+    name = os.environ.get("CC", "cc")
+    path = shutil.which(name)
+    if path is None:
+        raise RuntimeError(
+            f"C compiler '{name}' not found: install one (e.g. 'apt-get install gcc') or set CC"
+        )
+    return path
+
+
+def find_libpython() -> Path:
+    """Return the shared libpython of the running interpreter.
+
+    Raises:
+        RuntimeError: if the interpreter was built without a shared libpython.
+    """
+    libdir = sysconfig.get_config_var("LIBDIR") or ""
+    names = [
+        sysconfig.get_config_var("INSTSONAME"),
+        sysconfig.get_config_var("LDLIBRARY"),
+    ]
+    names = [n for n in names if n and ".so" in n]  # not a static libpython*.a
+    candidates = [Path(libdir, n) for n in names] + [Path(sys.base_prefix, "lib", n) for n in names]
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate.resolve()
+    raise RuntimeError(
+        f"no shared libpython for {sys.executable} (Python {platform.python_version()}, "
+        f"Py_ENABLE_SHARED={sysconfig.get_config_var('Py_ENABLE_SHARED')}, looked for "
+        f"{', '.join(str(c) for c in candidates) or 'nothing'}): the FMU cannot run outside a "
+        "Python process without it; use a Python built with --enable-shared (pyenv: "
+        "PYTHON_CONFIGURE_OPTS=--enable-shared pyenv install <version>)"
+    )
+
+
+def site_directories() -> list[str]:
+    """Return the site-packages directories of the running environment, existing ones only.
+
+    In a virtual environment these are the environment's own (plus the base installation's if
+    the environment was created with ``--system-site-packages``); the user site directory is
+    included when it is enabled and on ``sys.path``.
+    """
+    dirs = list(site.getsitepackages())
+    for key in ("purelib", "platlib"):
+        dirs.append(sysconfig.get_paths()[key])
+    if site.ENABLE_USER_SITE:
+        user = site.getusersitepackages()
+        if user in sys.path:
+            dirs.append(user)
+    return [d for d in dict.fromkeys(dirs) if os.path.isdir(d)]
+
+
+def interpreter_path() -> list[str]:
+    """Return the ``sys.path`` entries that belong to the interpreter and its environment.
+
+    That is the entries inside ``sys.prefix``/``sys.base_prefix`` (standard library,
+    lib-dynload, site-packages) in their order. The script directory or current directory and
+    ``$PYTHONPATH`` of the build are left out; entries that ``.pth`` files add (editable
+    installs) come back at run time when the shim processes the site directories.
+    """
+    prefixes = {
+        os.path.realpath(p)
+        for p in (sys.prefix, sys.exec_prefix, sys.base_prefix, sys.base_exec_prefix)
+    }
+    entries = []
+    for entry in sys.path:
+        if not entry:
+            continue
+        real = os.path.realpath(entry)
+        if any(real == p or real.startswith(p + os.sep) for p in prefixes):
+            entries.append(entry)
+    return list(dict.fromkeys(entries))
+
+
+def python_environment(model_identifier: str) -> str:
+    """Return the text of ``resources/python_env.txt`` for the running interpreter.
+
+    Args:
+        model_identifier: the FMU's co-simulation model identifier.
+    """
+    lines = [
+        "# Written by suspension_fmu.native.install_shim: the Python environment the FMU was",
+        "# built in, for the native shim in binaries/linux64 (one key=value per line).",
+        "format=1",
+        f"real_binary=binaries/linux64/{model_identifier}{REAL_BINARY_SUFFIX}.so",
+        f"libpython={find_libpython()}",
+        f"home={sys.base_prefix}",
+        f"executable={sys.executable}",
+        f"python_version={platform.python_version()}",
+    ]
+    lines += [f"path={p}" for p in interpreter_path()]
+    lines += [f"site={d}" for d in site_directories()]
+    for line in lines:
+        if "\n" in line or "\r" in line:
+            raise RuntimeError(f"a path contains a line break: {line!r}")
+    return "\n".join(lines) + "\n"
+
+
+def compile_shim(output: Path) -> None:
+    """Compile the shim's C sources into the shared library ``output``.
+
+    Raises:
+        RuntimeError: if no C compiler is found or the compilation fails.
+    """
+    compiler = find_compiler()
+    with tempfile.TemporaryDirectory(prefix="suspension_fmu_shim_") as tmp:
+        for name in SHIM_SOURCES + SHIM_HEADERS:
+            shutil.copyfile(NATIVE_DIR / name, Path(tmp, name))
+        command = [compiler, *CFLAGS, f"-ffile-prefix-map={tmp}=.", *LDFLAGS,
+                   "-o", "shim.so", *SHIM_SOURCES, *LIBS]
+        env = dict(os.environ, LC_ALL="C", SOURCE_DATE_EPOCH="0")
+        result = subprocess.run(command, cwd=tmp, env=env, capture_output=True, text=True)
+        if result.returncode != 0:
+            raise RuntimeError(
+                f"compiling the FMU shim failed ({' '.join(command)}):\n{result.stderr}"
+            )
+        shutil.copyfile(Path(tmp, "shim.so"), output)
+    output.chmod(0o755)
+
+
+def install_shim(fmu_dir: Path, model_identifier: str) -> None:
+    """Put the native shim in front of pythonfmu's linux64 binary of an unzipped FMU.
+
+    ``binaries/linux64/<model_identifier>.so`` (pythonfmu's binary) becomes
+    ``<model_identifier>_pythonfmu.so``, the freshly compiled shim takes its name, and
+    ``resources/python_env.txt`` records the libpython and ``sys.path`` of the *running*
+    interpreter, which must be the one whose environment the FMU is to run with.
+    Running it again on the same folder rebuilds the shim and rewrites the file.
+
+    Args:
+        fmu_dir: the unzipped FMU folder (with modelDescription.xml, binaries/, resources/).
+        model_identifier: the co-simulation model identifier of the FMU.
+
+    Raises:
+        RuntimeError: if the C compiler or the shared libpython is missing, or the folder
+            holds no linux64 binary for ``model_identifier``.
+    """
+    fmu_dir = Path(fmu_dir)
+    binaries = fmu_dir / "binaries" / "linux64"
+    stock = binaries / f"{model_identifier}.so"
+    renamed = binaries / f"{model_identifier}{REAL_BINARY_SUFFIX}.so"
+    resources = fmu_dir / "resources"
+    if not renamed.is_file() and not stock.is_file():
+        raise RuntimeError(f"no linux64 binary {stock} in the FMU folder")
+    if not resources.is_dir():
+        raise RuntimeError(f"no resources folder in {fmu_dir}")
+
+    environment = python_environment(model_identifier)  # fails early if no libpython
+    with tempfile.TemporaryDirectory(prefix="suspension_fmu_shim_out_") as tmp:
+        shim = Path(tmp, "shim.so")
+        compile_shim(shim)  # fails early if no compiler
+        if not renamed.is_file():
+            stock.rename(renamed)
+        shutil.copyfile(shim, stock)
+        stock.chmod(0o755)
+    (resources / ENV_FILE_NAME).write_text(environment, encoding="utf-8")

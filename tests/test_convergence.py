@@ -1,0 +1,179 @@
+"""Accuracy of the tables and of the integrator, against references that do not share them.
+
+Reference trajectory: scipy's DOP853 at rtol 1e-10 on tables four times finer; reference
+reactions: the exact mechanism analysis (Newton assembly, no interpolation) at the reference
+trajectory. Road: a 50 mm half-cosine bump, given to both as the same piecewise-linear signal
+(value and slope at each communication point).
+"""
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from conftest import corner, model
+from suspension.corner import Corner, InputError, TravelError
+from suspension.tables import DEFAULT_SPACING, Tables
+
+H = 1e-3  # communication step, s
+DURATION = 0.35
+BUMP = (0.05, 0.05, 0.08)  # height m, start s, length s
+
+
+def bump(t):
+    height, start, length = BUMP
+    phase = np.clip((t - start) / length, 0.0, 1.0)
+    return height * 0.5 * (1.0 - np.cos(2.0 * np.pi * phase))
+
+
+def road_holds(times):
+    z = bump(times)
+    return z[:-1], np.diff(z) / np.diff(times)
+
+
+def run_corner(c, times, z, dz):
+    """Drive as an FMI master does: set the inputs at t_k, read the outputs, step."""
+    out = []
+    for k in range(len(times) - 1):
+        c.set_input("road_z", z[k])
+        c.set_input("road_dz", dz[k])
+        out.append(c.evaluate())
+        c.advance(times[k + 1])
+    c.set_input("road_dz", 0.0)
+    out.append(c.evaluate())
+    return out
+
+
+def run_reference(name, times, z, dz):
+    m = model(name)
+    ref = Corner(m, tables=Tables.build(m, spacing=DEFAULT_SPACING / 4))
+    y = np.array([0.0, 0.0])
+    states = [y]
+    for k in range(len(times) - 1):
+        hold = (z[k], dz[k], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        t0 = times[k]
+        sol = solve_ivp(lambda t, y: [y[1], ref._rhs(y[0], y[1], t - t0, hold)[0]],
+                        (t0, times[k + 1]), y, method="DOP853", rtol=1e-10, atol=1e-12)
+        assert sol.success
+        y = sol.y[:, -1]
+        states.append(y)
+    return ref, states
+
+
+def exact_joint_forces(name, ref, times, z, dz, states):
+    """Reactions from the exact analysis (no tables) at the reference states."""
+    mech = ref.tables.mech
+    rows = []
+    guess = None
+    for k, (s, sd) in enumerate(states):
+        st = mech.analyse(float(s), guess)
+        guess = st.pose
+        ref.set_state(travel=float(s), rate=float(sd))
+        last = k == len(z)
+        ref.set_input("road_z", bump(times[k]))
+        ref.set_input("road_dz", 0.0 if last else dz[k])
+        _, x = ref.load_vector()
+        x = np.array(x)
+        x[0] = st.eom[1:] @ x[1:] / -st.eom[0]  # s'' from the exact equation of motion
+        lam = st.lam @ x
+        forces = []
+        for joint in ref.model.joints:
+            WF, WM, _, _ = st.joint_maps(joint)
+            forces += list(WF @ lam) + list(WM @ lam)
+        rows.append(forces)
+    return np.array(rows)
+
+
+def joint_rows(out, m):
+    return np.array([[o[f"{j}.{q}.{c}"] for j in m.joints for q in ("force", "moment") for c in "xyz"]
+                     for o in out])
+
+
+@pytest.fixture(scope="module", params=["double_wishbone", "hmmwv_front", "swing_arm"])
+def bump_run(request):
+    name = request.param
+    times = np.round(np.arange(0.0, DURATION + H / 2, H), 12)
+    z, dz = road_holds(times)
+    ref, states = run_reference(name, times, z, dz)
+    exact = exact_joint_forces(name, ref, times, z, dz, states)
+    return name, times, z, dz, states, exact
+
+
+def relative_error(got, exact):
+    peak = np.abs(exact).max(axis=0)
+    floor = 1e-6 * peak.max()
+    return (np.abs(got - exact).max(axis=0) / np.maximum(peak, floor)).max()
+
+
+def test_joint_forces_converge_to_the_reference(bump_run):
+    name, times, z, dz, states, exact = bump_run
+    m = model(name)
+    got = joint_rows(run_corner(corner(name), times, z, dz), m)
+    assert np.abs(exact).max() > 1000.0  # a real load case
+    err = relative_error(got, exact)
+    assert err < 1e-3, f"{name}: joint forces off the reference by {err:.3g} of their peak"
+    half = joint_rows(run_corner(corner(name, max_step=5e-4), times, z, dz), m)
+    change = relative_error(half, got)
+    assert change < 1e-3, f"{name}: halving the internal step changes the forces by {change:.3g}"
+    travel = np.array([s for s, _ in states])
+    assert travel.max() > 0.02  # the bump moved the wheel
+
+
+def test_communication_step_splitting_does_not_matter():
+    """Irregular communication steps give the same outputs at shared times as 1 ms steps."""
+    name = "double_wishbone"
+    rng = np.random.default_rng(7)
+    regular = corner(name)
+    irregular = corner(name)
+    for c in (regular, irregular):
+        c.set_input("road_z", 0.03)  # a step up at t = 0, then held
+    marks = np.round(np.arange(0.01, 0.31, 0.01), 12)
+    worst = 0.0
+    for mark in marks:
+        while regular.t < mark - 1e-12:
+            regular.advance(min(mark, regular.t + 1e-3))
+        while irregular.t < mark - 1e-12:
+            irregular.advance(min(mark, irregular.t + rng.uniform(2e-4, 7e-3)))
+        a, b = regular.evaluate(), irregular.evaluate()
+        worst = max(worst, abs(a["G.force.z"] - b["G.force.z"]) / abs(a["G.force.z"]))
+    assert worst < 1e-5
+
+
+@pytest.mark.parametrize("name", ["double_wishbone", "hmmwv_front"])
+def test_tables_match_the_exact_analysis_between_nodes(name):
+    c = corner(name)
+    mech = c.tables.mech
+    lo, hi = c.tables.travel
+    worst_pos = worst_row = 0.0
+    for s in np.linspace(lo, hi, 23)[1:-1] + DEFAULT_SPACING * 0.37:
+        st = mech.analyse(float(s))
+        worst_pos = max(worst_pos, np.abs(c.tables.r(s) - st.pose.r[:-1]).max())
+        assert c.tables.mass(s) == pytest.approx(st.eom[0], rel=1e-8)
+        c.set_state(travel=float(s), rate=0.5)
+        out = c.evaluate()
+        _, x = c.load_vector()
+        lam = st.lam @ np.array(x)
+        for joint in c.model.joints:
+            WF, _, _, _ = st.joint_maps(joint)
+            f = WF @ lam
+            worst_row = max(worst_row, np.abs(f - [out[f"{joint}.force.{k}"] for k in "xyz"]).max()
+                            / max(1.0, np.abs(f).max()))
+    assert worst_pos < 1e-10
+    assert worst_row < 1e-7
+
+
+def test_travel_beyond_reach_is_an_error_not_a_nan():
+    c = corner("double_wishbone")
+    lo, hi = c.tables.travel
+    with pytest.raises(TravelError, match=r"beyond the reach"):
+        c.set_state(travel=hi + 0.01)
+    with pytest.raises(TravelError, match=r"road .* beyond the reach"):
+        c.set_input("road_z", hi + 0.05)
+    snap = c.snapshot()
+    c.set_state(rate=40.0)  # flung upwards: leaves the reach within the step
+    with pytest.raises(TravelError, match=r"travel .* beyond the reach of the mechanism"):
+        c.advance(c.t + 0.05)
+    assert c.snapshot()[:2] == (snap[0], snap[1])  # time and travel untouched by the failed step
+    with pytest.raises(InputError, match="finite"):
+        c.set_input("spin", float("nan"))
+    with pytest.raises(InputError, match="positive"):
+        c.advance(c.t - 1e-3)

@@ -93,7 +93,8 @@ class Mechanism:
         ua, ub = self.local(a, p), self.local(b, p)
         if joint.type == "link":
             q = self.model.point(joint.other_point)
-            return [Distance(a, ua, b, self.local(b, q), float(np.linalg.norm(q - p)))]
+            length = joint.length if joint.length is not None else float(np.linalg.norm(q - p))
+            return [Distance(a, ua, b, self.local(b, q), length)]
         if joint.type == "inline":
             return [OnLine(a, ua, b, ub, np.array(joint.axis))]
         prims = [Coincident(a, ua, b, ub)]
@@ -304,10 +305,14 @@ def check_mechanism(model):
     path = model.source_file
     design = mech.design_pose()
     error = np.abs(mech.residual(design, with_driver=False)).max() if mech.m else 0.0
-    if error > ASSEMBLY_TOL:
-        worst = _worst_joint(mech, design)
-        raise ModelError(f"{where(path, f'joints.{worst}')}: the mechanism does not assemble at its "
-                         f"design position: constraint error {error:.3g} m > {ASSEMBLY_TOL:g} m")
+    if error > ASSEMBLY_TOL:  # a link length that differs from its points: try to assemble
+        try:
+            design = mech.solve(0.0)
+        except AssemblyError:
+            worst = _worst_joint(mech, mech.design_pose())
+            raise ModelError(f"{where(path, f'joints.{worst}')}: the mechanism cannot be assembled at "
+                             f"its design position (travel 0): constraint error {error:.3g} m at the "
+                             f"hardpoints, and no nearby position closes it") from None
     jac = mech.jacobian(design, with_driver=False)
     rank = int(np.linalg.matrix_rank(jac, tol=1e-9))
     dof = 6 * mech.n - rank

@@ -54,6 +54,7 @@ class Joint:
     axis: tuple | None = None  # unit vector, chassis frame
     other_axis: tuple | None = None
     other_point: str | None = None
+    length: float | None = None  # link only: None = the design distance of its two points
     description: str = ""
 
 
@@ -275,6 +276,9 @@ def _joint(name, raw, points, bodies, path):
                          f"(cosine {np.dot(fields['axis'], fields['other_axis']):.3g})")
     if kind == "link":
         length = float(np.linalg.norm(np.subtract(points[fields["other_point"]], points[point])))
+        if "length" in raw:  # e.g. a tie rod adjusted for toe: assembly moves the bodies to fit
+            length = quantity(raw["length"], "length", path, f"{key}.length")
+            fields["length"] = length
         if not length > 1e-6:
             raise ModelError(f"{where(path, key)}: link length {length} m must be positive")
     return Joint(name=name, type=kind, body=body, other=other, point=point,

@@ -315,3 +315,144 @@ def test_missing_module_gives_clear_message_and_null(work, tmp_path):
     assert "Python module 'missing_module_h1_xyz' cannot be imported" in proc.stderr
     assert "-m pip install missing_module_h1_xyz " in proc.stderr
     assert "CALL fmi2Instantiate inst0 returned NULL" in proc.stderr
+
+
+# -- Regression: pythonfmu 0.7.0 drops a reference to the slave module's __dict__ ---------------
+#
+# Its fmi2Instantiate Py_DECREFs the borrowed PyModule_GetDict() of the module named in
+# resources/slavemodule.txt. A script that defines no function (like the project's generated
+# slave script) leaves the module as the dict's only owner, so the dict was freed at the first
+# fmi2Instantiate: a second instance crashed, and NaN -> fmi2Error -> fmi2Reset -> init ended in
+# SIGSEGV at interpreter exit. The shim gives pythonfmu the reference it releases
+# (pin_slave_globals in fmi2_shim.c).
+
+THIN_SCRIPT = '''"""No function here: only the module refers to this module's globals."""
+
+from pythonfmu import Fmi2Slave
+
+from native_test_thin_impl import ThinBase
+
+
+class NativeTestThin(ThinBase, Fmi2Slave):
+    """A slave whose code lives in another module (as in build.py's generated script)."""
+'''
+
+THIN_IMPL = '''
+import math
+
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+from pythonfmu.enums import Fmi2Status
+
+
+class ThinBase(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.u = 0.0
+        self.k = 2.0
+        self.y = 0.0
+        self.register_variable(Real("u", causality=Fmi2Causality.input))
+        self.register_variable(
+            Real("k", causality=Fmi2Causality.parameter, variability=Fmi2Variability.tunable)
+        )
+        self.register_variable(Real("y", causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        if math.isnan(self.u):
+            self.log(f"thin: input u is NaN at t={current_time}", Fmi2Status.error)
+            return True
+        self.y = float(self.y + step_size * math.tanh(self.k * self.u - self.y))
+        return True
+'''
+
+# Run in a child process: the failure is a crash at interpreter exit.
+THIN_CHILD = '''
+import math, sys
+from fmpy import read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave
+
+fmu_dir, U, K, STOP, STEP = sys.argv[1], *map(float, sys.argv[2:6])
+md = read_model_description(fmu_dir)
+module = open(fmu_dir + "/resources/slavemodule.txt").readline().strip()
+slaves, results = [], []
+for name in ("thin0", "thin1"):  # two instances of one FMU, both alive
+    s = FMU2Slave(guid=md.guid, unzipDirectory=fmu_dir,
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+    s.instantiate()
+    slaves.append(s)
+for s in slaves:
+    s.setupExperiment(startTime=0.0)
+    s.setReal([0, 1], [math.nan, K])
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    try:
+        s.doStep(currentCommunicationPoint=0.0, communicationStepSize=STEP)
+        sys.exit("no fmi2Error for u = NaN")
+    except FMICallException as e:
+        assert e.status == 3, e.status
+    s.reset()
+    s.setupExperiment(startTime=0.0)
+    s.setReal([0, 1], [U, K])
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    for i in range(round(STOP / STEP)):
+        s.doStep(currentCommunicationPoint=i * STEP, communicationStepSize=STEP)
+    results.append(s.getReal([2])[0])
+    s.terminate()
+for s in slaves:
+    s.freeInstance()
+# the module alone owns its globals: getrefcount = module + argument
+print("refcount", sys.getrefcount(sys.modules[module].__dict__))
+print("y", *results, flush=True)
+'''
+
+
+@pytest.fixture(scope="module")
+def thin_fmu(work):
+    """An FMU whose slave script defines no function (the project's layout)."""
+    src = work["dir"] / "src" / "thin"
+    src.mkdir(parents=True)
+    script = src / "native_test_thin.py"
+    script.write_text(THIN_SCRIPT)
+    impl = src / "native_test_thin_impl.py"
+    impl.write_text(THIN_IMPL)
+    saved_path = list(sys.path)
+    try:
+        sys.path.insert(0, str(src))
+        fmu_file = FmuBuilder.build_FMU(script, dest=work["dir"], project_files=[impl])
+    finally:
+        sys.path[:] = saved_path
+        for module in ("native_test_thin", "native_test_thin_impl"):
+            sys.modules.pop(module, None)
+    directory = work["dir"] / "NativeTestThin"
+    with zipfile.ZipFile(fmu_file) as archive:
+        archive.extractall(directory)
+    install_shim(directory, "NativeTestThin")
+    return Fmu(directory, "NativeTestThin")
+
+
+def test_module_globals_survive_instantiate_reset_and_exit_in_python(work, thin_fmu, tmp_path):
+    child = tmp_path / "child.py"
+    child.write_text(THIN_CHILD)
+    proc = subprocess.run([sys.executable, str(child), str(thin_fmu.dir), str(U), str(K),
+                           str(STOP), str(STEP)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, (proc.returncode, proc.stdout, proc.stderr)  # -11: SIGSEGV
+    lines = dict(line.split(" ", 1) for line in proc.stdout.splitlines() if " " in line)
+    assert lines["refcount"] == "2", proc.stdout
+    y0, y1 = map(float, lines["y"].split())
+    assert y0 == y1 != 0.0
+
+
+def test_module_globals_survive_instantiate_reset_and_exit_in_c_host(work, thin_fmu, tmp_path):
+    """The same in a host without Python: the shim initialised Python, pins the globals and
+    runs Py_FinalizeEx at exit. (Without the fix this run happened to survive: the freed dict's
+    memory was reused by another dict; the Python-host test above is the one that crashed.)"""
+    out = tmp_path / "out.csv"
+    proc = run_host(work, thin_fmu, out, f"{VR_U}=nan", f"{VR_K}={K}",
+                    options=["-o", str(VR_Y), "-n", "2", "-r", f"{VR_U}={U}"])
+    assert proc.returncode == 0, (proc.returncode, proc.stderr)
+    assert "RESET all instances" in proc.stderr
+    assert "fmi_host: done, exit status 0" in proc.stderr
+    _, values = read_csv(out)
+    np.testing.assert_array_equal(values[:, 1], values[:, 2])
+    assert values[-1, 1] != 0.0

@@ -16,6 +16,7 @@
  *     messages are passed on as data ("%s"), never as a format string.
  *  3. A clean process exit: see shim_at_exit().
  *  4. A clear message when a Python module is missing (fmi2Instantiate returns NULL).
+ *  5. A reference-count fix for pythonfmu's fmi2Instantiate: see pin_slave_globals().
  *
  * Inside a Python host (libpython loaded, Python initialised) it neither initialises Python nor
  * touches sys.path; every call is forwarded as before.
@@ -65,6 +66,7 @@ static struct {
     PyObj *(*SysGetObject)(const char *);
     void (*DecRef)(PyObj *);
     void (*ErrPrint)(void);
+    PyObj *None; /* &_Py_NoneStruct */
 } py;
 
 #define PY_FILE_INPUT 257 /* Py_file_input */
@@ -384,6 +386,7 @@ static int resolve_python(char *err, size_t errn)
     RESOLVE(SysGetObject, "PySys_GetObject");
     RESOLVE(DecRef, "Py_DecRef");
     RESOLVE(ErrPrint, "PyErr_Print");
+    RESOLVE(None, "_Py_NoneStruct");
     return 0;
 }
 
@@ -489,6 +492,78 @@ static int ensure_python(const Layout *L, char *err, size_t errn)
     int rc = py.IsInitialized() ? join_python(L, err, errn) : init_python(L, err, errn);
     if (rc == 0) g_python_ready = 1;
     return rc;
+}
+
+/* ------------------------------------------------------------------------------------------ */
+/* pythonfmu's reference-count error in fmi2Instantiate.
+ *
+ * pythonfmu 0.7.0's PySlaveInstance constructor (findClass() in PySlaveInstance.cpp) imports the
+ * slave module named in resources/slavemodule.txt, takes its globals with PyModule_GetDict() -
+ * a *borrowed* reference - and ends with Py_DECREF() of it. Every fmi2Instantiate therefore
+ * takes one reference from the module's __dict__ that it never owned. When nothing but the module
+ * refers to that dict (the generated slave script of this project defines no function, so no
+ * function's __globals__ holds it), the first fmi2Instantiate frees the dict while the module in
+ * sys.modules still points to it. What happens next depends on what reuses the memory: a
+ * second fmi2Instantiate of the same FMU crashes (SIGSEGV) or fails, and a process that logged
+ * an error, called fmi2Reset and initialized again dies with SIGSEGV in the garbage collection
+ * of Py_FinalizeEx at exit (the module's md_dict then points into a different object).
+ *
+ * Fix: before each call of pythonfmu's fmi2Instantiate the shim imports that module itself
+ * (with the resources folder first on sys.path, as pythonfmu does, and only for the import)
+ * and keeps the new reference to its __dict__ that pin() returns: that is the reference
+ * pythonfmu releases. The dict is then owned by the module alone, as it should be, and freed
+ * with it. fmi2Reset and fmi2FreeInstance do not call findClass(), so one reference per
+ * fmi2Instantiate is exact. If the import fails nothing is pinned; pythonfmu's own import then
+ * fails the same way and reports it (see note_missing_module()).
+ * tests/test_native.py checks the count (sys.getrefcount of the dict) after instantiations: on
+ * a pythonfmu that no longer drops the reference it fails, and this compensation must go.
+ */
+#define PIN_MODULE "_suspension_fmu_shim_pin_1"
+
+static const char PIN_CODE[] =
+    "import importlib, sys\n"
+    "\n"
+    "def pin(resources):\n"
+    "    \"\"\"The __dict__ of the slave module pythonfmu is about to import, or None.\"\"\"\n"
+    "    try:\n"
+    "        with open(resources + '/slavemodule.txt', encoding='utf-8') as f:\n"
+    "            name = f.readline().strip()\n"
+    "        if not name:\n"
+    "            return None\n"
+    "        module = sys.modules.get(name)\n"
+    "        if module is None:\n"
+    "            sys.path.insert(0, resources)\n"
+    "            try:\n"
+    "                module = importlib.import_module(name)\n"
+    "            finally:\n"
+    "                if sys.path and sys.path[0] == resources:\n"
+    "                    del sys.path[0]\n"
+    "        return module.__dict__\n"
+    "    except BaseException:\n"
+    "        return None\n";
+
+static void pin_slave_globals(const char *resources)
+{
+    if (!resources || !resources[0]) return;
+    int gil = py.GILStateEnsure();
+    PyObj *mod = py.ImportAddModule(PIN_MODULE); /* borrowed; created on first use */
+    PyObj *dict = mod ? py.ModuleGetDict(mod) : NULL;
+    PyObj *f = dict ? py.DictGetItemString(dict, "pin") : NULL;
+    if (dict && !f) {
+        PyObj *r = py.RunStringFlags(PIN_CODE, PY_FILE_INPUT, dict, dict, NULL);
+        if (r)
+            py.DecRef(r);
+        else
+            py.ErrPrint();
+        f = py.DictGetItemString(dict, "pin");
+    }
+    PyObj *globals = f ? py.ObjectCallFunction(f, "s", resources) : NULL;
+    if (!globals && f)
+        py.ErrPrint(); /* pin() catches everything; never leave an exception set */
+    else if (globals == py.None)
+        py.DecRef(globals);
+    /* else: keep the reference on purpose - pythonfmu's fmi2Instantiate releases it. */
+    py.GILStateRelease(gil);
 }
 
 /* ------------------------------------------------------------------------------------------ */
@@ -739,6 +814,7 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
     }
     /* loggingOn is always true for pythonfmu (it drops messages otherwise, errors included);
        the shim filters for the host. */
+    pin_slave_globals(L.resources);
     s->real = real.Instantiate(instanceName, fmuType, fmuGUID, location, &s->to_real, visible,
                                fmi2True);
     if (!s->real) {

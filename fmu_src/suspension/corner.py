@@ -26,12 +26,6 @@ DEFAULT_MAX_STEP = 1e-3  # s, internal Runge-Kutta step (convergence tests check
 MAX_ADVANCE = 100.0  # s: one advance longer than this is refused as absurd
 EVENT_BISECTIONS = 12  # switch located to max_step / 4096
 
-# Butcher's 7-stage 6th-order Runge-Kutta: (c_i, a_ij) per stage after the first, and b.
-_RK6_STAGES = ((1 / 3, (1 / 3,)), (2 / 3, (0.0, 2 / 3)), (1 / 3, (1 / 12, 1 / 3, -1 / 12)),
-               (1 / 2, (-1 / 16, 9 / 8, -3 / 16, -3 / 8)), (1 / 2, (0.0, 9 / 8, -3 / 8, -3 / 4, 1 / 2)),
-               (1.0, (9 / 44, -9 / 11, 63 / 44, 18 / 11, 0.0, -16 / 11)))
-_RK6_B = (11 / 120, 0.0, 27 / 40, 27 / 40, -4 / 15, -4 / 15, 11 / 120)
-
 # name: (unit, description)
 INPUTS = {
     "road_z": ("m", "road surface height under the tyre, relative to the static design road"),
@@ -61,21 +55,21 @@ class Corner:
         self.model = model
         self.tables = tables if tables is not None else Tables.build(model)
         self.max_step = max_step
-        self.springs = [SpringLaw(s) for s in model.springs.values()]
-        self.dampers = [DamperLaw(d) for d in model.dampers.values()]
-        tyre = model.tyre
-        self.k_t, self.c_t, self.radius = tyre.stiffness, tyre.damping, tyre.radius
+        self.set_force_laws(model)
+        self.radius = model.tyre.radius
         self.g = model.gravity
         self.z_wc0 = float(self.tables.mech.wheel_centre0[2])
         self.na, self.ne = self.tables.n_accel, self.tables.n_elements
         self.ns = len(self.springs)
         self.s_min, self.s_max = self.tables.travel
+        self._prepare_rhs()
+        self.output_names = self._output_names()
         self.inputs = dict.fromkeys(INPUTS, 0.0)
         self.ground_z = self.z_wc0 - self.radius  # provisional, replaced just below
         self.static_tyre_load = self._static_tyre_load()
         self.ground_z = self.z_wc0 - self.radius + self.static_tyre_load / self.k_t
         self.t, self.s, self.sd = 0.0, 0.0, 0.0
-        self._cache = None
+        self._cache = self._values = None
 
     # -- inputs and state -------------------------------------------------------------------
 
@@ -94,7 +88,16 @@ class Corner:
                                   f"design road is beyond the reach of the mechanism (max travel "
                                   f"{self.s_max:.6g} m)")
         self.inputs[name] = value
-        self._cache = None
+        self._cache = self._values = None
+
+    def set_force_laws(self, model):
+        """Take spring, damper and tyre data from `model` (same geometry and masses), keeping
+        the state and the road reference: what a tunable parameter change means."""
+        self.model = model
+        self.springs = [SpringLaw(s) for s in model.springs.values()]
+        self.dampers = [DamperLaw(d) for d in model.dampers.values()]
+        self.k_t, self.c_t = model.tyre.stiffness, model.tyre.damping
+        self._cache = self._values = None
 
     def set_state(self, t=None, travel=None, rate=None):
         if travel is not None:
@@ -106,7 +109,7 @@ class Corner:
             self.sd = float(rate)
         if t is not None:
             self.t = float(t)
-        self._cache = None
+        self._cache = self._values = None
 
     def snapshot(self):
         """The whole mutable state, as plain floats (restore with `restore`)."""
@@ -115,7 +118,7 @@ class Corner:
     def restore(self, snap):
         self.t, self.s, self.sd = snap[:3]
         self.inputs = dict(zip(INPUTS, snap[3:]))
-        self._cache = None
+        self._cache = self._values = None
 
     def _check_travel(self, s, what):
         if not (self.s_min <= s <= self.s_max):
@@ -152,18 +155,34 @@ class Corner:
             x.append(law(sc[na + ne + ns + j] * sd))
         return sc, x
 
+    def _prepare_rhs(self):
+        """Per-interval coefficient groups for `_rhs`: the always-needed scalars, and the spin
+        and tyre-Fx/Fy terms evaluated only when those inputs are non-zero."""
+        tables, ns, nd, na, ne = self.tables, len(self.springs), len(self.dampers), self.na, self.ne
+        core = ([0, 4, 5] + [10 + j for j in range(ns + nd)] + [na + j for j in range(ns)]
+                + [na + ne + ns + j for j in range(nd)])
+        extra = [1, 2, 3, 6, 7, 8, 9]
+        self._core = [tuple(row[k] for k in core) for row in tables.coef]
+        self._extra = [tuple(row[k] for k in extra) for row in tables.coef]
+        spline = tables._scalars
+        self._s0, self._inv_h, self._last = spline.s0, 1.0 / spline.h, spline.last
+        self._knots = [spline.s0 + i * spline.h for i in range(spline.last + 1)]
+
     def _rhs(self, s, sd, tau, hold):
         """Travel acceleration and the regime (tyre contact, stops touching) at one point.
 
-        The hot path: plain floats and one pass, no lists beyond the table row.
+        The hot path: plain floats, the table row evaluated inline, rarely-used terms skipped.
         """
         if not (self.s_min <= s <= self.s_max):
             raise TravelError(f"travel {s:+.6g} m is beyond the reach of the mechanism "
                               f"({self.s_min:+.6g} .. {self.s_max:+.6g} m) at t = {self.t + tau:.6g} s")
         zr, dzr, p, pd, zc, vc, ac, fx, fy = hold
-        p += pd * tau
         vc += ac * tau
-        sc = self.tables.scalars(s)
+        i = int((s - self._s0) * self._inv_h)
+        if i > self._last:
+            i = self._last
+        t = s - self._knots[i]
+        c = [((a * t + b) * t + e) * t + d for a, b, e, d in self._core[i]]
         penetration = self.ground_z + zr + dzr * tau - (zc + (vc - 0.5 * ac * tau) * tau + self.z_wc0 + s - self.radius)
         regime = 0
         fz = 0.0
@@ -173,32 +192,48 @@ class Corner:
                 regime = 1
             else:
                 fz = 0.0
-        rho = self.radius - penetration
-        acc = (sc[0] * sd * sd + sc[1] * p * sd + sc[2] * pd + sc[3] * p * p + sc[4] * (self.g + ac)
-               + sc[5] * fz + (sc[6] + sc[7] * rho) * fx + (sc[8] + sc[9] * rho) * fy)
+        acc = c[0] * sd * sd + c[1] * (self.g + ac) + c[2] * fz
+        if p or pd or fx or fy:
+            p += pd * tau
+            rho = self.radius - penetration
+            x = [((a * t + b) * t + e) * t + d for a, b, e, d in self._extra[i]]
+            acc += (x[0] * p * sd + x[1] * pd + x[2] * p * p + (x[3] + x[4] * rho) * fx
+                    + (x[5] + x[6] * rho) * fy)
+        ns = self.ns
+        k = 3 + ns + len(self.dampers)
         bit = 2
         for j, law in enumerate(self.springs):
-            length = sc[self.na + j]
-            acc += sc[10 + j] * law(length)
+            length = c[k + j]
+            acc += c[3 + j] * law(length)
             bump, rebound = law.regime(length)
             regime |= (bit if bump else 0) | (2 * bit if rebound else 0)
             bit *= 4
-        base = self.na + self.ne + self.ns
         for j, law in enumerate(self.dampers):
-            acc += sc[10 + self.ns + j] * law(sc[base + j] * sd)
+            acc += c[3 + ns + j] * law(c[k + ns + j] * sd)
         return acc, regime
 
     def _step(self, s, sd, a1, tau, h, hold):
-        """One Runge-Kutta step (Butcher's 7-stage 6th order) from (s, sd) with s'' = a1."""
+        """One Runge-Kutta step (Butcher's 7-stage 6th order) from (s, sd) with s'' = a1.
+
+        Unrolled: this is the hot loop of every communication step.
+        """
         f = self._rhs
-        v, a = [sd], [a1]
-        for (ci, row) in _RK6_STAGES:
-            si = s + h * sum(r * vj for r, vj in zip(row, v))
-            vi = sd + h * sum(r * aj for r, aj in zip(row, a))
-            v.append(vi)
-            a.append(f(si, vi, tau + ci * h, hold)[0])
-        return (s + h * sum(b * vj for b, vj in zip(_RK6_B, v)),
-                sd + h * sum(b * aj for b, aj in zip(_RK6_B, a)))
+        v1, k1 = sd, a1
+        v2 = sd + h * (k1 / 3.0)
+        k2 = f(s + h * (v1 / 3.0), v2, tau + h / 3.0, hold)[0]
+        v3 = sd + h * (2.0 / 3.0) * k2
+        k3 = f(s + h * (2.0 / 3.0) * v2, v3, tau + h * (2.0 / 3.0), hold)[0]
+        v4 = sd + h * (k1 / 12.0 + k2 / 3.0 - k3 / 12.0)
+        k4 = f(s + h * (v1 / 12.0 + v2 / 3.0 - v3 / 12.0), v4, tau + h / 3.0, hold)[0]
+        v5 = sd + h * (-k1 / 16.0 + 1.125 * k2 - 0.1875 * k3 - 0.375 * k4)
+        k5 = f(s + h * (-v1 / 16.0 + 1.125 * v2 - 0.1875 * v3 - 0.375 * v4), v5, tau + 0.5 * h, hold)[0]
+        v6 = sd + h * (1.125 * k2 - 0.375 * k3 - 0.75 * k4 + 0.5 * k5)
+        k6 = f(s + h * (1.125 * v2 - 0.375 * v3 - 0.75 * v4 + 0.5 * v5), v6, tau + 0.5 * h, hold)[0]
+        v7 = sd + h * (9.0 / 44.0 * k1 - 9.0 / 11.0 * k2 + 63.0 / 44.0 * k3 + 18.0 / 11.0 * k4 - 16.0 / 11.0 * k6)
+        k7 = f(s + h * (9.0 / 44.0 * v1 - 9.0 / 11.0 * v2 + 63.0 / 44.0 * v3 + 18.0 / 11.0 * v4
+                        - 16.0 / 11.0 * v6), v7, tau + h, hold)[0]
+        return (s + h * (11.0 / 120.0 * (v1 + v7) + 27.0 / 40.0 * (v3 + v4) - 4.0 / 15.0 * (v5 + v6)),
+                sd + h * (11.0 / 120.0 * (k1 + k7) + 27.0 / 40.0 * (k3 + k4) - 4.0 / 15.0 * (k5 + k6)))
 
     def _substep(self, s, sd, start, tau, h, hold):
         """One internal step, split where the regime switches (lift-off, landing, a stop).
@@ -243,7 +278,7 @@ class Corner:
         zr, dzr, p, pd, zc, vc, ac, fx, fy = hold
         self.inputs.update(road_z=zr + dzr * step, spin=p + pd * step,
                            heave_z=zc + (vc + 0.5 * ac * step) * step, heave_v=vc + ac * step)
-        self._cache = None
+        self._cache = self._values = None
         return n
 
     # -- initial conditions -----------------------------------------------------------------
@@ -280,45 +315,46 @@ class Corner:
 
     def evaluate(self):
         """Outputs at the present state and inputs: a dict name -> float (cached until a change)."""
-        if self._cache is not None:
-            return self._cache
+        if self._cache is None:
+            self._cache = dict(zip(self.output_names, self.output_values()))
+        return self._cache
+
+    def output_values(self):
+        """Outputs as a list in the order of `output_names` (cheaper than `evaluate`)."""
+        if self._values is not None:
+            return self._values
         sc, x = self.load_vector()
-        xs = np.array(x)
-        tables = self.tables
-        i, t = tables.rows.interval(self.s)
-        c = tables.rows.c[:, i] @ xs
-        rows = ((c[0] * t + c[1]) * t + c[2]) * t + c[3]
-        out = dict(zip(tables.row_names, rows.tolist()))
-        out.update(self._extras(sc, x))
-        self._cache = out
-        return out
+        rows = self.tables.rows
+        i, t = rows.interval(self.s)
+        c = rows.c[:, i] @ np.array(x)
+        values = (((c[0] * t + c[1]) * t + c[2]) * t + c[3]).tolist()
+        na, ne, ns = self.na, self.ne, self.ns
+        k = na + 2 * ne
+        ez = sc[k + 4]
+        values += [self.s, self.sd, x[0], sc[k], sc[k + 1], self.z_wc0 + self.s,
+                   -math.asin(-1.0 if ez < -1.0 else (1.0 if ez > 1.0 else ez)),
+                   math.atan2(sc[k + 2], sc[k + 3]), x[6], self._penetration()]
+        for j in range(ns):
+            values += [x[11 + j], sc[na + j], -sc[na + ne + j]]
+        for j in range(len(self.dampers)):
+            values += [x[11 + ns + j], sc[na + ns + j], sc[na + ne + ns + j] * self.sd]
+        self._values = values
+        return values
+
+    def _output_names(self):
+        names = list(self.tables.row_names)
+        names += ["travel", "travel_rate", "travel_acc", "wheel_centre.x", "wheel_centre.y",
+                  "wheel_centre.z", "camber", "toe", "tyre.force.z", "tyre.deflection"]
+        for name in self.model.springs:
+            names += [f"{name}.force", f"{name}.length", f"{name}.motion_ratio"]
+        for name in self.model.dampers:
+            names += [f"{name}.force", f"{name}.length", f"{name}.velocity"]
+        return names
 
     def body_frame_reactions(self):
         """Joint forces and moments resolved in each joint body's own frame (model `axes`)."""
         _, x = self.load_vector()
         return dict(zip(self.tables.body_row_names, (self.tables.body_rows(self.s) @ np.array(x)).tolist()))
-
-    def _extras(self, sc, x):
-        na, ne, ns = self.na, self.ne, self.ns
-        wc = self.tables.wheel_centre(self.s)
-        e = self.tables.spin_axis(self.s)
-        penetration = self.ground_z + self.inputs["road_z"] - (self.inputs["heave_z"] + self.z_wc0 + self.s - self.radius)
-        out = {
-            "travel": self.s, "travel_rate": self.sd, "travel_acc": x[0],
-            "wheel_centre.x": float(wc[0]), "wheel_centre.y": float(wc[1]), "wheel_centre.z": float(wc[2]),
-            "camber": -math.asin(max(-1.0, min(1.0, float(e[2])))),
-            "toe": math.atan2(float(e[0]), float(e[1])),
-            "tyre.force.z": x[6], "tyre.deflection": penetration,
-        }
-        for j, name in enumerate(self.model.springs):
-            out[f"{name}.force"] = x[11 + j]
-            out[f"{name}.length"] = sc[na + j]
-            out[f"{name}.motion_ratio"] = -sc[na + ne + j]
-        for j, name in enumerate(self.model.dampers):
-            out[f"{name}.force"] = x[11 + ns + j]
-            out[f"{name}.length"] = sc[na + ns + j]
-            out[f"{name}.velocity"] = sc[na + ne + ns + j] * self.sd
-        return out
 
     def inverse_dynamics(self, travel, rate, acc, spin=0.0, spin_acc=0.0, **loads):
         """Reactions for a prescribed motion: the travel actuator supplies what the loads do not.

@@ -128,7 +128,9 @@ class Tables:
         mass = eom[:, 0]
         # Equation of motion: s'' = sum_k accel[k] * x_k over the basis without sdd.
         accel = -eom[:, 1:] / mass[:, None]
-        scalars = np.hstack([accel, nodes.length, nodes.length_rate])
+        # Also the wheel-centre X, Y and the spin axis, for outputs (plain floats are cheaper).
+        scalars = np.hstack([accel, nodes.length, nodes.length_rate, nodes.wheel_centre[:, :2],
+                             nodes.spin_axis])
         self.n_accel = accel.shape[1]
         self.n_elements = nodes.length.shape[1]
         self._scalars = Spline(nodes.s, scalars)
@@ -150,7 +152,8 @@ class Tables:
         return cls(mech, Nodes.solve(mech, spacing, progress))
 
     def scalars(self, s):
-        """Plain floats at travel s: EOM coefficients, then element lengths and rates."""
+        """Plain floats at travel s: EOM coefficients, element lengths and length rates,
+        wheel-centre X and Y, spin axis X, Y, Z."""
         s0, h = self._scalars.s0, self._scalars.h
         i = int((s - s0) / h)
         last = self._scalars.last

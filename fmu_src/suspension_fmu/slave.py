@@ -153,15 +153,7 @@ class SuspensionSlave(Fmi2Slave):
     def _apply_tunable(self):
         """Tunable parameters change force laws only: swap them in without touching the state."""
         model, _ = self._model()
-        c = self.corner
-        fresh = self.core.corner.Corner.__new__(self.core.corner.Corner)
-        fresh.__dict__.update(c.__dict__)
-        fresh.model = model
-        fresh.springs = [self.core.forces.SpringLaw(s) for s in model.springs.values()]
-        fresh.dampers = [self.core.forces.DamperLaw(d) for d in model.dampers.values()]
-        fresh.k_t, fresh.c_t = model.tyre.stiffness, model.tyre.damping
-        fresh._cache = None
-        self.corner = fresh
+        self.corner.set_force_laws(model)
         self.fresh = False
 
     # -- FMI calls --------------------------------------------------------------------------
@@ -172,6 +164,7 @@ class SuspensionSlave(Fmi2Slave):
     def exit_initialization_mode(self):
         try:
             self.corner = self._build()
+            self.positions = [self.corner.output_names.index(n) for n in self.output_names]
             self.failed = None
         except (ValueError, self.core.model.ModelError) as exc:
             self.failed = str(exc)
@@ -205,13 +198,13 @@ class SuspensionSlave(Fmi2Slave):
 
     def _refresh(self):
         try:
-            out = self.corner.evaluate()
+            out = self.corner.output_values()
         except self.core.corner.InputError as exc:
             self._error(f"outputs not available: {exc}")
             return
         values = self.values
-        for vr, name in zip(self.outputs, self.output_names):
-            values[vr] = out[name]
+        for vr, k in zip(self.outputs, self.positions):
+            values[vr] = out[k]
         self.fresh = True
 
     # -- FMU state: the whole state, so that restore and replay is bit-identical --------------
@@ -229,6 +222,7 @@ class SuspensionSlave(Fmi2Slave):
         else:
             if self.corner is None:
                 self.corner = self._build()
+                self.positions = [self.corner.output_names.index(n) for n in self.output_names]
             self.corner.restore(tuple(state["corner"]))
         self.fresh = False
 

@@ -90,11 +90,16 @@ def build_empty(folder):
 
 
 def simulate_figure(fmu, steps):
-    def run():
-        t0 = time.perf_counter()
-        fmpy.simulate_fmu(fmu, stop_time=steps * 1e-3, step_size=1e-3, output_interval=1e-3)
-        return (time.perf_counter() - t0) / steps
-    return best(run)
+    """Per-step cost of simulate_fmu without its start-up: (T(2N) - T(N)) / N; and the start-up."""
+    def run(n):
+        def timed():
+            t0 = time.perf_counter()
+            fmpy.simulate_fmu(fmu, stop_time=n * 1e-3, step_size=1e-3, output_interval=1e-3)
+            return time.perf_counter() - t0
+        return best(timed)
+    short, long = run(steps), run(2 * steps)
+    per_step = (long - short) / steps
+    return per_step, short - steps * per_step
 
 
 def loop_figures(fmu, steps):
@@ -142,12 +147,12 @@ def main():
         empty = build_empty(tmp)
         fmus = {name: build_fmu(ROOT / "models" / f"{name}.toml", tmp, progress=lambda *a: None)
                 for name in args.models}
-        e_sim = simulate_figure(empty, args.steps)
+        e_sim, e_start = simulate_figure(empty, args.steps)
         e_all, e_couple, _ = loop_figures(empty, args.steps)
-        print(f"\nempty pythonfmu FMU: simulate_fmu {e_sim * us:7.1f} us/step, bare loop "
-              f"{e_all * us:6.1f} us/step (doStep + getReal of its 1 output)\n")
+        print(f"\nempty pythonfmu FMU: simulate_fmu {e_sim * us:7.1f} us/step (start-up {e_start * 1e3:.0f} ms), "
+              f"bare loop {e_all * us:6.1f} us/step (doStep + getReal of its 1 output)\n")
         header = (f"{'model':16} {'core step':>10} {'internal':>8} {'reactions':>10} "
-                  f"{'simulate_fmu':>13} {'x empty':>8} {'x realtime':>10} "
+                  f"{'simulate_fmu':>13} {'start-up':>9} {'x empty':>8} {'x realtime':>10} "
                   f"{'loop all':>9} {'loop 6':>8} {'x empty':>8} {'outputs':>7}")
         print(header)
         print("-" * len(header))
@@ -155,15 +160,16 @@ def main():
             path = ROOT / "models" / f"{name}.toml"
             core_step, core_eval, internal = core_figures(path, args.steps)
             fmu = fmus[name]
-            sim = simulate_figure(fmu, args.steps)
+            sim, start = simulate_figure(fmu, args.steps)
             loop_all, loop_couple, n_out = loop_figures(fmu, args.steps)
             print(f"{name:16} {core_step * us:8.1f}us {internal:8.1f} {core_eval * us:8.1f}us "
-                  f"{sim * us:11.1f}us {sim / e_sim:8.2f} {1e-3 / sim:10.1f} "
+                  f"{sim * us:11.1f}us {start * 1e3:7.0f}ms {sim / e_sim:8.2f} {1e-3 / sim:10.1f} "
                   f"{loop_all * us:7.1f}us {loop_couple * us:6.1f}us {loop_couple / e_all:8.2f} {n_out:7d}",
                   flush=True)
     print("\ncore step: Corner.advance by 1 ms; internal: Runge-Kutta steps per 1 ms; reactions: "
-          "Corner.evaluate (all outputs).\nsimulate_fmu: fmpy, 1 ms steps, every output recorded; "
-          "x realtime: simulated seconds per wall-clock second.\nloop all / loop 6: doStep + getReal "
+          "Corner.output_values (all outputs).\nsimulate_fmu: fmpy, 1 ms steps, every output recorded, "
+          "start-up (extract, instantiate, initialize) apart; x realtime: simulated seconds per "
+          "wall-clock second.\nloop all / loop 6: doStep + getReal "
           "of all outputs / of the 6 chassis coupling outputs; x empty: loop 6 over the empty FMU's loop.")
 
 

@@ -63,6 +63,7 @@ class Corner:
         self.ns = len(self.springs)
         self.s_min, self.s_max = self.tables.travel
         self._prepare_rhs()
+        self._last_end = None  # (s, sd, hold, (s'', regime)) at the end of the last advance
         self.output_names = self._output_names()
         self.inputs = dict.fromkeys(INPUTS, 0.0)
         self.ground_z = self.z_wc0 - self.radius  # provisional, replaced just below
@@ -97,7 +98,7 @@ class Corner:
         self.springs = [SpringLaw(s) for s in model.springs.values()]
         self.dampers = [DamperLaw(d) for d in model.dampers.values()]
         self.k_t, self.c_t = model.tyre.stiffness, model.tyre.damping
-        self._cache = self._values = None
+        self._cache = self._values = self._last_end = None
 
     def set_state(self, t=None, travel=None, rate=None):
         if travel is not None:
@@ -268,7 +269,10 @@ class Corner:
         h = step / n
         hold = self._hold()
         s, sd = self.s, self.sd
-        state = self._rhs(s, sd, 0.0, hold)
+        # The previous step's end evaluation serves as this one's first stage when nothing
+        # changed since (same state, same inputs): first same as last.
+        last = self._last_end
+        state = last[3] if last is not None and last[:3] == (s, sd, hold) else self._rhs(s, sd, 0.0, hold)
         for i in range(n):
             s, sd, state = self._substep(s, sd, state, i * h, h, hold)
         if not (math.isfinite(s) and math.isfinite(sd)):
@@ -276,8 +280,12 @@ class Corner:
         self._check_travel(s, f"travel at t = {t_end:.6g} s")
         self.s, self.sd, self.t = s, sd, t_end
         zr, dzr, p, pd, zc, vc, ac, fx, fy = hold
-        self.inputs.update(road_z=zr + dzr * step, spin=p + pd * step,
-                           heave_z=zc + (vc + 0.5 * ac * step) * step, heave_v=vc + ac * step)
+        if dzr or pd or vc or ac:
+            self.inputs.update(road_z=zr + dzr * step, spin=p + pd * step,
+                               heave_z=zc + (vc + 0.5 * ac * step) * step, heave_v=vc + ac * step)
+            self._last_end = None
+        else:
+            self._last_end = (s, sd, hold, state)
         self._cache = self._values = None
         return n
 

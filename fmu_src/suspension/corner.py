@@ -29,9 +29,9 @@ EVENT_BISECTIONS = 12  # switch located to max_step / 4096
 # name: (unit, description)
 INPUTS = {
     "road_z": ("m", "road surface height under the tyre, relative to the static design road"),
-    "road_dz": ("m/s", "rate of the road height (held over a step with road_z)"),
+    "road_dz": ("m/s", "rate of the road height: over a communication step the road follows value + rate x time"),
     "spin": ("rad/s", "wheel spin rate about its axle, relative to the upright (positive rolling forward)"),
-    "spin_acc": ("rad/s2", "rate of the wheel spin rate (held over a step with spin)"),
+    "spin_acc": ("rad/s2", "rate of change of the wheel spin: over a communication step the spin follows value + rate x time"),
     "heave_z": ("m", "chassis frame vertical displacement from design (absolute)"),
     "heave_v": ("m/s", "chassis frame vertical velocity"),
     "heave_a": ("m/s2", "chassis frame vertical acceleration"),

@@ -99,7 +99,7 @@ def outputs(model):
     out = []
     for name, joint in model.joints.items():
         what = f"{JOINT_KIND[joint.type]} {name} ({joint.description or joint.body + '-' + joint.other})"
-        where = f"on body {joint.body} (from {joint.other}) at point {joint.point}, {AXES}"
+        where = f"to body {joint.body} (from {joint.other}) at point {joint.point}, {AXES}"
         for c in "xyz":
             out.append(FmuVariable(f"{name}.force.{c}", "output", "continuous", "N",
                                    f"{c.upper()} force that {what} applies {where}", depends_on=all_inputs))

@@ -27,7 +27,12 @@ def energy(mech, c, s, sd, laws):
     springs = 0.0
     for el, law in zip(mech.elements, laws):
         length = st.element_geometry(el)[3]
-        springs -= quad(law, law.free_length, length, epsabs=1e-13, epsrel=1e-13)[0]
+        lo, hi = sorted((law.free_length, length))
+        kinks = [law.free_length - x for x in (law.curve.x if law.curve else ())]
+        kinks += [stop.length for stop in (law.bump, law.rebound) if stop is not None]
+        points = [k for k in kinks if lo < k < hi] or None
+        sign = 1.0 if length >= law.free_length else -1.0
+        springs -= sign * quad(law, lo, hi, points=points, epsabs=1e-12, epsrel=1e-13, limit=200)[0]
     pen = c.ground_z - (c.z_wc0 + s - c.radius)
     tyre = 0.5 * c.k_t * pen * pen if pen > 0 else 0.0
     return kinetic + gravity + springs + tyre

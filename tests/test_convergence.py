@@ -177,3 +177,25 @@ def test_travel_beyond_reach_is_an_error_not_a_nan():
         c.set_input("spin", float("nan"))
     with pytest.raises(InputError, match="positive"):
         c.advance(c.t - 1e-3)
+
+
+def test_fast_right_hand_side_agrees_with_the_load_basis():
+    """The integrator's inlined equation of motion and the output path's load vector are two
+    codings of one equation: they must agree, spin, tyre forces and heave included."""
+    rng = np.random.default_rng(3)
+    for name in ("swing_arm", "double_wishbone", "hmmwv_front"):
+        c = corner(name)
+        lo, hi = c.tables.travel
+        for _ in range(20):
+            s, sd = rng.uniform(0.8 * lo, 0.8 * hi), rng.uniform(-1.0, 1.0)
+            values = dict(road_z=rng.uniform(-0.02, 0.03), road_dz=rng.uniform(-0.5, 0.5),
+                          spin=rng.uniform(-80, 80), spin_acc=rng.uniform(-50, 50),
+                          heave_z=rng.uniform(-0.01, 0.01), heave_v=rng.uniform(-0.3, 0.3),
+                          heave_a=rng.uniform(-3, 3), tyre_fx=rng.uniform(-3e3, 3e3),
+                          tyre_fy=rng.uniform(-3e3, 3e3))
+            for key, value in values.items():
+                c.set_input(key, value)
+            c.set_state(travel=s, rate=sd)
+            _, x = c.load_vector()
+            fast = c._rhs(s, sd, 0.0, c._hold())[0]
+            assert fast == pytest.approx(x[0], rel=1e-12, abs=1e-9)

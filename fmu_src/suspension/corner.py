@@ -375,7 +375,7 @@ class Corner:
             self.set_state(travel=travel, rate=rate)
             self.inputs.update(spin=spin, spin_acc=spin_acc)
             sc, x = self.load_vector(sdd=acc)
-            basis = ("sdd",) + self.tables.basis[1:]
+            basis = self.tables.basis
             names = {"fz": "Fz", "fx": "Fx", "fy": "Fy", "g": "g"}
             for key, value in loads.items():
                 term = names.get(key, f"f:{key}")

@@ -279,15 +279,6 @@ class Station:
         i = self.mech.index[body_name]
         return self.mech.axes[i] @ self.pose.R[i].T
 
-    def reactions(self, x):
-        """Joint wrenches for a load vector x (values of the basis terms), as a dict."""
-        lam = self.lam @ x
-        out = {}
-        for name in self.mech.model.joints:
-            WF, WM, _, _ = self.joint_maps(name)
-            out[name] = (WF @ lam, WM @ lam)
-        return out
-
 
 def _prims(mech, sl):
     """The primitives whose rows are the slice `sl` of the multiplier vector."""

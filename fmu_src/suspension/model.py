@@ -7,7 +7,6 @@ that need the equations (assembly at design position, degrees of freedom, reach 
 
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-import math
 import re
 import tomllib
 
@@ -390,6 +389,3 @@ def _check_wheel_balanced(wheel, bearing, points, path):
                          f"joint {bearing.name!r} (deviation {err:.3g} kg*m^2, limit "
                          f"{1e-6 * max(it, spin):.3g}): the spinning wheel must be balanced")
 
-
-def finite(value):
-    return isinstance(value, float) and math.isfinite(value)

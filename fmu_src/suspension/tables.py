@@ -141,8 +141,6 @@ class Tables:
         self.mass = Spline(nodes.s, mass)
         self.rows = Spline(nodes.s, nodes.rows)
         self.body_rows = Spline(nodes.s, nodes.body_rows)
-        self.wheel_centre = Spline(nodes.s, nodes.wheel_centre)
-        self.spin_axis = Spline(nodes.s, nodes.spin_axis)
         self.r = Spline(nodes.s, nodes.r)
         self.R = Spline(nodes.s, nodes.R)
 

@@ -1,0 +1,88 @@
+"""Physics the reduction must respect whatever the model: equivalence of heave acceleration and
+gravity, Galilean invariance, and the same mechanism written with other joints."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from conftest import corner, model
+from suspension.corner import Corner
+from suspension.model import Joint
+
+
+def rows(out, names):
+    return np.array([out[n] for n in names])
+
+
+def reaction_names(m):
+    return [f"{j}.{q}.{c}" for j in m.joints for q in ("force", "moment") for c in "xyz"]
+
+
+@pytest.mark.parametrize("name", ["double_wishbone", "hmmwv_front"])
+def test_heave_acceleration_acts_like_gravity(name):
+    """A chassis accelerating upwards at a is, for the corner, gravity g + a (the tyre force
+    taken equal): Einstein's equivalence, through the whole reduction and the reactions."""
+    m = model(name)
+    a = 2.5
+    accelerating = corner(name)
+    heavier = Corner(m.replace(gravity=m.gravity + a), tables=accelerating.tables)
+    for c in (accelerating, heavier):
+        c.set_state(travel=0.01, rate=0.2)
+        c.set_input("spin", 20.0)
+    accelerating.set_input("heave_a", a)
+    # Same tyre force in both: the road under the heavier corner sits where the other's tyre is.
+    heavier.ground_z = accelerating.ground_z
+    names = reaction_names(m)
+    x, y = accelerating.evaluate(), heavier.evaluate()
+    assert rows(x, names) == pytest.approx(rows(y, names), rel=1e-12, abs=1e-9)
+    assert x["travel_acc"] == pytest.approx(y["travel_acc"], rel=1e-12)
+
+
+def test_uniform_heave_velocity_is_invisible():
+    """Chassis and road rising together at constant speed: the same motion relative to the
+    chassis as both at rest (Galilean invariance), step by step."""
+    name = "double_wishbone"
+    still, moving = corner(name), corner(name)
+    v = 0.4
+    for c in (still, moving):
+        c.set_state(travel=0.015, rate=0.0)
+    moving.set_input("heave_v", v)
+    moving.set_input("road_dz", v)
+    for k in range(1, 201):
+        for c in (still, moving):
+            c.advance(k * 1e-3)
+    assert moving.s == pytest.approx(still.s, abs=1e-12)
+    assert moving.evaluate()["G.force.z"] == pytest.approx(still.evaluate()["G.force.z"], rel=1e-9)
+    assert moving.inputs["heave_z"] == pytest.approx(v * 0.2, rel=1e-12)
+
+
+def test_revolute_pivot_equals_spherical_plus_inline():
+    """The lower wishbone on one revolute joint at E (axis E-F) moves like the spherical E +
+    in-line F pair, and the revolute carries the pair's total force and moment about E."""
+    m = model("double_wishbone")
+    joints = dict(m.joints)
+    e, f = joints["E"], joints.pop("F")
+    axis = np.subtract(m.points["F"], m.points["E"])
+    joints["E"] = dataclasses.replace(e, type="revolute", axis=tuple(axis / np.linalg.norm(axis)))
+    revolute = m.replace(joints=joints)
+    pair, single = corner("double_wishbone"), Corner(revolute)
+    for c in (pair, single):
+        c.set_state(travel=-0.02, rate=0.7)
+        c.set_input("spin", 40.0)
+        c.set_input("tyre_fx", 1500.0)
+    a, b = pair.evaluate(), single.evaluate()
+    assert a["travel_acc"] == pytest.approx(b["travel_acc"], rel=1e-9)
+    fe = rows(a, [f"E.force.{c}" for c in "xyz"])
+    ff = rows(a, [f"F.force.{c}" for c in "xyz"])
+    st = pair.tables.mech.analyse(-0.02)
+    i = pair.tables.mech.index["lower_arm"]
+    pe = st.pose.r[i] + st.pose.R[i] @ pair.tables.mech.local(i, m.point("E"))
+    pf = st.pose.r[i] + st.pose.R[i] @ pair.tables.mech.local(i, m.point("F"))
+    total = fe + ff
+    moment_about_e = np.cross(pf - pe, ff)  # spherical and in-line carry no moment
+    assert rows(b, [f"E.force.{c}" for c in "xyz"]) == pytest.approx(total, rel=1e-8, abs=1e-6)
+    assert rows(b, [f"E.moment.{c}" for c in "xyz"]) == pytest.approx(moment_about_e, rel=1e-8, abs=1e-6)
+    for name in ("G", "C", "tierod", "hub"):
+        names = [f"{name}.force.{c}" for c in "xyz"]
+        assert rows(b, names) == pytest.approx(rows(a, names), rel=1e-8, abs=1e-6)

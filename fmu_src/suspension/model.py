@@ -124,8 +124,12 @@ class Model:
         return replace(self, **changes)
 
 
-def load_model(path):
-    """Read and validate a model file; raise ModelError naming file, key, value and rule."""
+def load_model(path, check_equations=True):
+    """Read and validate a model file; raise ModelError naming file, key, value and rule.
+
+    `check_equations=False` skips the assembly, degree-of-freedom and reach checks (they solve
+    the mechanism): for a file already checked, such as the copy inside a built FMU.
+    """
     path = Path(path)
     text = path.read_text(encoding="utf-8")
     try:
@@ -133,9 +137,10 @@ def load_model(path):
     except tomllib.TOMLDecodeError as exc:
         raise ModelError(f"{path}: not valid TOML: {exc}") from None
     model = parse_model(data, str(path), text)
-    from .mechanism import check_mechanism  # the equation-level rules
+    if check_equations:
+        from .mechanism import check_mechanism  # the equation-level rules
 
-    check_mechanism(model)
+        check_mechanism(model)
     return model
 
 

@@ -24,16 +24,14 @@ class SuspensionSlave(Fmi2Slave):
     """One suspension corner as an FMI 2.0 co-simulation slave."""
 
     core = None  # the vendored `suspension` package, set by the generated script
-    model_file = None  # set at build time (the FMU reads resources/model.toml)
-    default_experiment = None
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         core = self.core
-        folder = Path(self.resources) if self.resources else Path(self.model_file).parent
-        path = folder / MODEL_FILE if self.resources else Path(self.model_file)
-        self.base_model = core.model.load_model(path)
-        self.tables_file = folder / TABLES_FILE if self.resources else None
+        folder = Path(self.resources)
+        # The build checked the equations and solved the tables: only the data checks here.
+        self.base_model = core.model.load_model(folder / MODEL_FILE, check_equations=False)
+        self.tables_file = folder / TABLES_FILE
         self.spec = interface.variables(self.base_model, core.corner.INPUTS)
         self.names = [v.name for v in self.spec]
         self.index = {name: i for i, name in enumerate(self.names)}
@@ -137,7 +135,7 @@ class SuspensionSlave(Fmi2Slave):
     def _build(self):
         core = self.core
         model, rebuild = self._model()
-        if rebuild or self.tables_file is None:
+        if rebuild:
             self.log("geometry or masses changed: solving the kinematic tables (about a second)")
             tables = core.tables.Tables.build(model)
         else:

@@ -97,10 +97,6 @@ def test_model_description_sections(fmu):
     assert md.coSimulation.canHandleVariableCommunicationStepSize
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "dimensionless Reals (unit '1': initial.equilibrium, <spring>.motion_ratio) get no unit: "
-    "model_description.py writes neither unit nor declaredType for DIMENSIONLESS (no "
-    "<Unit name=\"1\"> in UnitDefinitions)"))
 def test_every_real_has_a_unit(fmu):
     md = read_model_description(str(fmu.path))
     assert [v.name for v in md.modelVariables if v.type == "Real" and not v.unit] == []
@@ -312,7 +308,7 @@ FAULTS = {
                                                 communicationStepSize=H),
                    lambda f: ["fmi2DoStep", "t = 0.5 s", f"at t = {K6 * H:g}"]),
     "parameter_out_of_range": (True, lambda s, f: s.setReal([f.vr["tyre.stiffness"]], [-1.0]),
-                               lambda f: ["tyre.stiffness", "-1", "0.0"]),
+                               lambda f: ["tyre.stiffness", "-1", "minimum 0 N/m"]),
     "fixed_parameter_after_init": (False, lambda s, f: s.setReal([f.vr["gravity"]], [9.0]),
                                    lambda f: ["gravity", "fixed parameter"]),
 }

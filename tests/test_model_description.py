@@ -181,7 +181,8 @@ def test_units_declared_types_display_units_and_bounds(fmu):
     assert md.coSimulation.canGetAndSetFMUstate is True
 
     units = {unit.name: unit for unit in md.unitDefinitions}
-    assert set(units) == {"N/m", "N.s/m", "kg", "m", "rad/s", "m/s", "N", "rad"}
+    assert set(units) == {"1", "N/m", "N.s/m", "kg", "m", "rad/s", "m/s", "N", "rad"}
+    assert all(getattr(units["1"].baseUnit, b) == 0 for b in ("kg", "m", "s", "A", "K", "mol", "cd", "rad"))
     assert (units["N"].baseUnit.kg, units["N"].baseUnit.m, units["N"].baseUnit.s) == (1, 1, -2)
     deg = {d.name: d for d in units["rad"].displayUnits}["deg"]
     assert deg.factor == pytest.approx(180.0 / math.pi, rel=1e-15)
@@ -197,11 +198,8 @@ def test_units_declared_types_display_units_and_bounds(fmu):
         assert variable.description == meta.description
         assert variable.causality == meta.causality
         assert variable.variability == meta.variability
-        if meta.unit == "1":
-            assert variable.unit is None and variable.declaredType is None
-        else:
-            assert variable.unit == meta.unit
-            assert variable.declaredType.name == UNITS[meta.unit].quantity
+        assert variable.unit == meta.unit  # dimensionless ones too: unit "1"
+        assert variable.declaredType.name == UNITS[meta.unit].quantity
         assert variable.displayUnit == meta.display_unit
         for bound in ("min", "max"):  # fmpy keeps bounds as text
             read = getattr(variable, bound)

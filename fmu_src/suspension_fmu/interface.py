@@ -65,18 +65,18 @@ def parameters(model):
                      "internal steps no longer than this", start=1e-3, initial="exact", min=1e-6, max=1e-2)]
     for name, spring in model.springs.items():
         p.append(FmuVariable(f"{name}.free_length", "parameter", "tunable", "m",
-                             f"free length of spring {name}", start=spring.free_length,
+                             f"free length of spring element '{name}'", start=spring.free_length,
                              initial="exact", min=0.0))
         if spring.stiffness is not None:
             p.append(FmuVariable(f"{name}.stiffness", "parameter", "tunable", "N/m",
-                                 f"rate of linear spring {name}", start=spring.stiffness,
+                                 f"rate of linear spring element '{name}'", start=spring.stiffness,
                                  initial="exact", min=0.0))
     for name, damper in model.dampers.items():
         for side in ("bump", "rebound"):
             value = getattr(damper, side)
             if not isinstance(value, tuple):
                 p.append(FmuVariable(f"{name}.{side}", "parameter", "tunable", "N.s/m",
-                                     f"{side} damping coefficient of damper {name}", start=value,
+                                     f"{side} damping coefficient of damper element '{name}'", start=value,
                                      initial="exact", min=0.0))
     tyre = model.tyre
     p += [FmuVariable("tyre.stiffness", "parameter", "tunable", "N/m", "tyre vertical stiffness",
@@ -139,17 +139,17 @@ def outputs(model):
     ]
     for name in model.springs:
         out += [FmuVariable(f"{name}.force", "output", "continuous", "N",
-                            f"force of spring {name} incl. stops (positive pushing its ends apart)",
+                            f"force of spring element '{name}' incl. stops (positive pushing its ends apart)",
                             depends_on=state_only),
-                FmuVariable(f"{name}.length", "output", "continuous", "m", f"length of spring {name}",
+                FmuVariable(f"{name}.length", "output", "continuous", "m", f"length of spring element '{name}'",
                             depends_on=state_only),
                 FmuVariable(f"{name}.motion_ratio", "output", "continuous", "1",
-                            f"spring {name} compression per unit wheel travel", depends_on=state_only)]
+                            f"motion ratio of spring element '{name}': its compression per unit wheel travel", depends_on=state_only)]
     for name in model.dampers:
         out += [FmuVariable(f"{name}.force", "output", "continuous", "N",
-                            f"force of damper {name} (positive pushing its ends apart)", depends_on=state_only),
-                FmuVariable(f"{name}.length", "output", "continuous", "m", f"length of damper {name}",
+                            f"force of damper element '{name}' (positive pushing its ends apart)", depends_on=state_only),
+                FmuVariable(f"{name}.length", "output", "continuous", "m", f"length of damper element '{name}'",
                             depends_on=state_only),
                 FmuVariable(f"{name}.velocity", "output", "continuous", "m/s",
-                            f"extension rate of damper {name}", depends_on=state_only)]
+                            f"extension rate of damper element '{name}'", depends_on=state_only)]
     return out

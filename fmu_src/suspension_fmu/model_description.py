@@ -81,9 +81,10 @@ def _units(*units: Unit) -> dict[str, Unit]:
     return {unit.name: unit for unit in units}
 
 
-#: The accepted unit strings (the keys) and their definitions. ``"1"`` (dimensionless) is
-#: accepted too but has no entry: a dimensionless variable gets neither unit nor declared type.
+#: The accepted unit strings (the keys) and their definitions. ``"1"`` is dimensionless: a
+#: unit with no base-unit exponents, so that every Real carries a unit.
 UNITS: dict[str, Unit] = _units(
+    Unit("1", "Dimensionless", {}),
     Unit("m", "Length", {"m": 1}, (DisplayUnit("mm", 1000.0),)),
     Unit("m/s", "Velocity", {"m": 1, "s": -1}),
     Unit("m/s2", "Acceleration", {"m": 1, "s": -2}),
@@ -768,7 +769,7 @@ def _scalar_variable(row: _Row) -> ET.Element:
         return element
 
     type_attributes: dict[str, str] = {}
-    if meta.unit != DIMENSIONLESS:
+    if meta.unit in UNITS:
         unit = UNITS[meta.unit]
         type_attributes["declaredType"] = unit.quantity
         type_attributes["unit"] = unit.name

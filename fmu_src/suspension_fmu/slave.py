@@ -69,9 +69,10 @@ class SuspensionSlave(Fmi2Slave):
             return self._error(f"{var.name} = {value!r}: not a number")
         if not math.isfinite(value):
             return self._error(f"{var.name} = {value}: must be a finite number")
-        if var.min is not None and value < var.min or var.max is not None and value > var.max:
-            return self._error(f"{var.name} = {value:.6g} {var.unit}: outside its range "
-                               f"[{var.min}, {var.max}]")
+        if var.min is not None and value < var.min:
+            return self._error(f"{var.name} = {value:.6g} {var.unit}: below its minimum {var.min:.6g} {var.unit}")
+        if var.max is not None and value > var.max:
+            return self._error(f"{var.name} = {value:.6g} {var.unit}: above its maximum {var.max:.6g} {var.unit}")
         if var.causality == "input":
             if self.corner is not None:
                 try:
@@ -82,8 +83,8 @@ class SuspensionSlave(Fmi2Slave):
             self.fresh = False
         elif var.causality == "parameter":
             if var.variability == "fixed" and self.corner is not None:
-                return self._error(f"{var.name} is a fixed parameter: set it before initialization "
-                                   "(or after fmi2Reset)")
+                return self._error(f"{var.name} = {value:.6g} {var.unit} refused: a fixed parameter "
+                                   "is set before initialization (or after fmi2Reset) only")
             old = self.values[vr]
             self.values[vr] = value
             if self.corner is not None:

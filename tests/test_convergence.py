@@ -110,10 +110,12 @@ def test_joint_forces_converge_to_the_reference(bump_run):
     got = joint_rows(run_corner(corner(name), times, z, dz), m)
     assert np.abs(exact).max() > 1000.0  # a real load case
     err = relative_error(got, exact)
-    assert err < 1e-3, f"{name}: joint forces off the reference by {err:.3g} of their peak"
+    # The issue asks for 0.1 % of the peak; events located within the step give far better
+    # (about 1e-6 measured), so hold that with margin: a lost event shows up here.
+    assert err < 1e-5, f"{name}: joint forces off the reference by {err:.3g} of their peak"
     half = joint_rows(run_corner(corner(name, max_step=5e-4), times, z, dz), m)
     change = relative_error(half, got)
-    assert change < 1e-3, f"{name}: halving the internal step changes the forces by {change:.3g}"
+    assert change < 1e-5, f"{name}: halving the internal step changes the forces by {change:.3g}"
     travel = np.array([s for s, _ in states])
     assert travel.max() > 0.02  # the bump moved the wheel
 

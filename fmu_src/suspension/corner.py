@@ -25,6 +25,7 @@ from .tables import Tables
 DEFAULT_MAX_STEP = 1e-3  # s, internal Runge-Kutta step (convergence tests check it)
 MAX_ADVANCE = 100.0  # s: one advance longer than this is refused as absurd
 EVENT_BISECTIONS = 12  # switch located to max_step / 4096
+DAMPER_REST = 1e-6  # m/s: damper direction changes slower than this are not located
 
 # name: (unit, description)
 INPUTS = {
@@ -63,6 +64,8 @@ class Corner:
         self.ns = len(self.springs)
         self.s_min, self.s_max = self.tables.travel
         self._prepare_rhs()
+        first = 2 * 4 ** len(self.springs)  # regime bits: tyre 1, two per spring, one per damper
+        self._damper_bits = sum(first << j for j in range(len(self.dampers)))
         self._last_end = None  # (s, sd, hold, (s'', regime)) at the end of the last advance
         self.output_names = self._output_names()
         self.inputs = dict.fromkeys(INPUTS, 0.0)
@@ -210,7 +213,11 @@ class Corner:
             regime |= (bit if bump else 0) | (2 * bit if rebound else 0)
             bit *= 4
         for j, law in enumerate(self.dampers):
-            acc += c[3 + ns + j] * law(c[k + ns + j] * sd)
+            rate = c[k + ns + j] * sd
+            acc += c[3 + ns + j] * law(rate)
+            if rate > 0.0:  # extending (rebound): the damper law has a kink at rest
+                regime |= bit
+            bit *= 2
         return acc, regime
 
     def _step(self, s, sd, a1, tau, h, hold):
@@ -243,7 +250,7 @@ class Corner:
         """
         s1, sd1 = self._step(s, sd, start[0], tau, h, hold)
         end = self._rhs(s1, sd1, tau + h, hold)
-        if end[1] == start[1]:
+        if end[1] == start[1] or self._creeping(start[1] ^ end[1], s, sd, s1, sd1):
             return s1, sd1, end
         lo, hi = 0.0, 1.0
         for _ in range(EVENT_BISECTIONS):
@@ -253,10 +260,25 @@ class Corner:
                 lo = mid
             else:
                 hi = mid
-        sm, sdm = self._step(s, sd, start[0], tau, hi * h, hold)
-        mid_start = self._rhs(sm, sdm, tau + hi * h, hold)
-        s1, sd1 = self._step(sm, sdm, mid_start[0], tau + hi * h, (1.0 - hi) * h, hold)
+        # Up to just before the switch, across it in a sliver (h / 4096), then on: no step
+        # samples the other regime with a full weight (a tyre landing makes the force jump).
+        s, sd = self._step(s, sd, start[0], tau, lo * h, hold)
+        before_switch = self._rhs(s, sd, tau + lo * h, hold)
+        s, sd = self._step(s, sd, before_switch[0], tau + lo * h, (hi - lo) * h, hold)
+        after_switch = self._rhs(s, sd, tau + hi * h, hold)
+        s1, sd1 = self._step(s, sd, after_switch[0], tau + hi * h, (1.0 - hi) * h, hold)
         return s1, sd1, self._rhs(s1, sd1, tau + h, hold)
+
+    def _creeping(self, changed, s0, sd0, s1, sd1):
+        """True when only damper directions changed, at damper speeds below DAMPER_REST: a
+        corner at rest jitters around zero speed, and locating that is work for nothing."""
+        if changed & ~self._damper_bits:
+            return False
+        k = self.na + self.ne + self.ns
+        for s, sd in ((s0, sd0), (s1, sd1)):
+            if any(abs(r * sd) >= DAMPER_REST for r in self.tables.scalars(s)[k:k + len(self.dampers)]):
+                return False
+        return True
 
     def advance(self, t_end):
         """Integrate from the current time to `t_end`; on error the state is left unchanged."""

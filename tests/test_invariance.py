@@ -86,3 +86,18 @@ def test_revolute_pivot_equals_spherical_plus_inline():
     for name in ("G", "C", "tierod", "hub"):
         names = [f"{name}.force.{c}" for c in "xyz"]
         assert rows(b, names) == pytest.approx(rows(a, names), rel=1e-8, abs=1e-6)
+
+
+def test_a_corner_pickles_and_continues_identically():
+    """Design studies ship corners to worker processes (Dask): a pickled corner must carry on
+    bit-identically."""
+    import pickle
+
+    c = corner("double_wishbone")
+    c.set_input("road_z", 0.02)
+    c.advance(0.01)
+    clone = pickle.loads(pickle.dumps(c))
+    for k in range(3, 101):
+        c.advance(k * 5e-3)
+        clone.advance(k * 5e-3)
+    assert clone.evaluate() == c.evaluate()

@@ -31,6 +31,16 @@ class Curve:
         return ((a * t + b) * t + c) * t + d
 
 
+class Linear:
+    """Force proportional to its argument (a linear damping rate)."""
+
+    def __init__(self, rate):
+        self.rate = float(rate)
+
+    def __call__(self, v):
+        return self.rate * v
+
+
 class SpringLaw:
     """Force pushing the ends apart (N) at a length (m): main spring plus bump/rebound stops."""
 
@@ -65,9 +75,7 @@ class DamperLaw:
 
     @staticmethod
     def _law(spec):
-        if isinstance(spec, tuple):
-            return Curve(*spec)
-        return lambda speed, c=float(spec): c * speed
+        return Curve(*spec) if isinstance(spec, tuple) else Linear(spec)
 
     def __call__(self, rate):
         if rate >= 0.0:  # extending: rebound

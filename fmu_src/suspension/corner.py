@@ -9,9 +9,9 @@ only sets the values gets a zero-order hold.
 The equation of motion is the 1-degree-of-freedom reduction of the Newton-Euler equations of
 all bodies: s'' = sum_k a_k(s) x_k, with the load basis x (speed squared, spin terms, gravity,
 tyre and element forces) and coefficients a_k tabulated by `suspension.tables`. Integration is
-sixth-order Runge-Kutta (Butcher) with a fixed maximum internal step, split where the tyre lifts off or
-lands or a stop starts or stops touching, so accuracy does not depend on how a caller splits
-time. Reactions are linear in the same basis and are computed when outputs are asked for.
+sixth-order Runge-Kutta (Butcher) with a fixed maximum internal step, split where the tyre
+lifts off or lands, a stop starts or stops touching or a damper changes direction, so accuracy
+does not depend on how a caller splits time. Reactions are linear in the same basis and are computed when outputs are asked for.
 """
 
 import math
@@ -326,7 +326,8 @@ class Corner:
 
     def equilibrium(self):
         """Travel (m) of static equilibrium for the present inputs (zero speeds)."""
-        hold = self._hold()[:2] + (0.0, 0.0) + self._hold()[4:5] + (0.0, 0.0) + self._hold()[7:]
+        zr, _, _, _, zc, _, _, fx, fy = self._hold()
+        hold = (zr, 0.0, 0.0, 0.0, zc, 0.0, 0.0, fx, fy)  # at rest: no rates, no spin
         f = lambda s: self._rhs(s, 0.0, 0.0, hold)[0]
         lo, hi = self.s_min, self.s_max
         if f(lo) * f(hi) > 0:

@@ -18,7 +18,7 @@ def cell(value):
 def table(fmu):
     md = read_model_description(fmu)
     lines = [f"## {md.modelName}", "", md.description or "", "",
-             f"GUID `{md.guid}`; default experiment: stop {md.defaultExperiment.stopTime} s, step "
+             f"Default experiment: stop {md.defaultExperiment.stopTime} s, step "
              f"{md.defaultExperiment.stepSize} s. {len(md.modelVariables)} variables.", "",
              "| name | causality | variability | unit | start | min | max | description |",
              "|---|---|---|---|---|---|---|---|"]

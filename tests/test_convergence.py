@@ -154,11 +154,12 @@ def test_tables_match_the_exact_analysis_between_nodes(name):
         out = c.evaluate()
         _, x = c.load_vector()
         lam = st.lam @ np.array(x)
-        for joint in c.model.joints:
-            WF, _, _, _ = st.joint_maps(joint)
-            f = WF @ lam
-            worst_row = max(worst_row, np.abs(f - [out[f"{joint}.force.{k}"] for k in "xyz"]).max()
-                            / max(1.0, np.abs(f).max()))
+        # Relative to the largest joint force of the state: a tie rod's force crossing zero
+        # is not to be measured against itself.
+        exact = {j: st.joint_maps(j)[0] @ lam for j in c.model.joints}
+        scale = max(np.abs(f).max() for f in exact.values())
+        for joint, f in exact.items():
+            worst_row = max(worst_row, np.abs(f - [out[f"{joint}.force.{k}"] for k in "xyz"]).max() / scale)
     assert worst_pos < 1e-10
     assert worst_row < 1e-7
 

@@ -12,7 +12,7 @@ from scipy.interpolate import CubicSpline
 
 from .mechanism import Mechanism
 
-DEFAULT_SPACING = 2e-3  # m between nodes: spline error ~1e-12 m on positions (tests check it)
+DEFAULT_SPACING = 1e-3  # m between nodes: spline error below 1e-10 m on positions (tests check it)
 
 
 class Nodes:

@@ -101,3 +101,63 @@ def test_a_corner_pickles_and_continues_identically():
         c.advance(k * 5e-3)
         clone.advance(k * 5e-3)
     assert clone.evaluate() == c.evaluate()
+
+
+def test_universal_joint_plus_link_equals_revolute():
+    """The swing arm on a universal joint (arm axis X, chassis axis Z) whose Z rotation a link
+    blocks moves like the arm on its revolute joint; the two carry the revolute's reaction."""
+    m = model("swing_arm")
+    pivot = m.joints["pivot"]
+    points = dict(m.points, link_chassis=(0.1, -0.2, 0.0))
+    joints = dict(m.joints)
+    joints["pivot"] = dataclasses.replace(pivot, type="universal", axis=(1.0, 0.0, 0.0),
+                                          other_axis=(0.0, 0.0, 1.0))
+    joints["stay"] = Joint(name="stay", type="link", body="arm", other="chassis",
+                           point="pivot_front", other_point="link_chassis")
+    universal = m.replace(points=points, joints=joints)
+    from suspension.mechanism import check_mechanism
+    check_mechanism(universal)  # 1 degree of freedom, no redundancy
+    a, b = corner("swing_arm"), Corner(universal)
+    for c in (a, b):
+        c.set_state(travel=0.03, rate=-0.6)
+        c.set_input("spin", 60.0)
+        c.set_input("tyre_fy", 800.0)
+    x, y = a.evaluate(), b.evaluate()
+    assert y["travel_acc"] == pytest.approx(x["travel_acc"], rel=1e-9)
+    assert rows(y, [f"axle.force.{c}" for c in "xyz"]) == pytest.approx(rows(x, [f"axle.force.{c}" for c in "xyz"]), rel=1e-9, abs=1e-6)
+    total = rows(y, [f"pivot.force.{c}" for c in "xyz"]) + rows(y, [f"stay.force.{c}" for c in "xyz"])
+    assert total == pytest.approx(rows(x, [f"pivot.force.{c}" for c in "xyz"]), rel=1e-9, abs=1e-6)
+    assert y["stay.force.x"] != 0.0 or y["stay.force.y"] != 0.0  # the link does carry load
+
+
+def test_body_split_by_a_fixed_joint_changes_nothing():
+    """The double wishbone's upright cut in two bodies joined by a fixed joint (mass and inertia
+    shared out, same total) gives the same motion and the same reactions elsewhere."""
+    m = model("double_wishbone")
+    up = m.bodies["upright"]
+    com = np.array(up.com)
+    offset = np.array([0.0, 0.0, 0.08])
+    half = dataclasses.replace(up, name="upright", mass=up.mass / 2, com=tuple(com + offset))
+    other = dataclasses.replace(up, name="upright_top", mass=up.mass / 2, com=tuple(com - offset))
+    # Parallel axes: the two halves at +-offset carry I_total/2 - m/2 |d|^2 (1 - d d^T/|d|^2) each.
+    d = offset
+    shift = (up.mass / 2) * (d @ d * np.eye(3) - np.outer(d, d))
+    inertia = tuple(map(tuple, np.array(up.inertia) / 2 - shift))
+    bodies = dict(m.bodies, upright=dataclasses.replace(half, inertia=inertia),
+                  upright_top=dataclasses.replace(other, inertia=inertia))
+    joints = dict(m.joints)
+    joints["C"] = dataclasses.replace(m.joints["C"], other="upright_top")
+    joints["weld"] = Joint(name="weld", type="fixed", body="upright_top", other="upright", point="C")
+    split = m.replace(bodies=bodies, joints=joints)
+    from suspension.mechanism import check_mechanism
+    check_mechanism(split)
+    a, b = corner("double_wishbone"), Corner(split)
+    for c in (a, b):
+        c.set_state(travel=0.02, rate=0.9)
+        c.set_input("spin", 40.0)
+        c.set_input("tyre_fx", -2000.0)
+    x, y = a.evaluate(), b.evaluate()
+    assert y["travel_acc"] == pytest.approx(x["travel_acc"], rel=1e-9)
+    for joint in ("E", "F", "G", "A", "B", "C", "tierod", "hub"):
+        names = [f"{joint}.{q}.{c}" for q in ("force", "moment") for c in "xyz"]
+        assert rows(y, names) == pytest.approx(rows(x, names), rel=1e-8, abs=1e-6)

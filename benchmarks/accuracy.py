@@ -1,0 +1,67 @@
+"""Print the accuracy figures that the tests bound: each model against its references.
+
+    python benchmarks/accuracy.py
+
+Over the 50 mm bump of tests/test_convergence.py: joint forces of the corner against DOP853 at
+rtol 1e-10 on 4x finer tables with exact reactions, and the change when the internal step is
+halved; for the double wishbone also against the absolute-coordinate DAE of
+tests/test_dae_reference.py. All as fractions of each force component's peak.
+"""
+
+import pathlib
+import sys
+
+import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
+
+import test_convergence as conv  # noqa: E402
+import test_dae_reference as dae  # noqa: E402
+from conftest import corner, model  # noqa: E402
+
+
+def convergence(name):
+    times = np.round(np.arange(0.0, conv.DURATION + conv.H / 2, conv.H), 12)
+    z, dz = conv.road_holds(times)
+    ref, states = conv.run_reference(name, times, z, dz)
+    exact = conv.exact_joint_forces(name, ref, times, z, dz, states)
+    m = model(name)
+    got = conv.joint_rows(conv.run_corner(corner(name), times, z, dz), m)
+    half = conv.joint_rows(conv.run_corner(corner(name, max_step=5e-4), times, z, dz), m)
+    return conv.relative_error(got, exact), conv.relative_error(half, got), np.abs(exact).max()
+
+
+def dae_error(name):
+    m, c = model(name), corner(name)
+    ref = dae.Reference(m, c.ground_z)
+    times = np.round(np.arange(0.0, dae.DURATION + dae.H / 2, dae.H), 12)
+    z = dae.bump(times)
+    dz = np.diff(z) / dae.H
+    y = dae.initial_state(ref.mech, 0.0, 0.0)
+    got, expected = [], []
+    from scipy.integrate import solve_ivp
+    for k in range(len(times) - 1):
+        c.set_input("road_z", z[k])
+        c.set_input("road_dz", dz[k])
+        out = c.evaluate()
+        got.append([out[f"{j}.force.{q}"] for j in m.joints for q in "xyz"])
+        expected.append(ref.joint_forces(y, z[k], dz[k]))
+        road = lambda t, z0=z[k], rate=dz[k], t0=times[k]: z0 + rate * (t - t0)
+        y = solve_ivp(ref.derivative, (times[k], times[k + 1]), y, method="DOP853", rtol=1e-10,
+                      atol=1e-12, args=(road, dz[k])).y[:, -1]
+        c.advance(times[k + 1])
+    got, expected = np.array(got), np.array(expected)
+    peak = np.abs(expected).max(axis=0)
+    return (np.abs(got - expected).max(axis=0) / np.maximum(peak, 1e-6 * peak.max())).max()
+
+
+def main():
+    print(f"{'model':16} {'vs DOP853+exact':>16} {'half step change':>17} {'peak force':>11}")
+    for name in ("swing_arm", "double_wishbone", "hmmwv_front"):
+        err, change, peak = convergence(name)
+        print(f"{name:16} {err:16.2e} {change:17.2e} {peak:9.0f} N", flush=True)
+    print(f"\ndouble_wishbone against the absolute-coordinate DAE: {dae_error('double_wishbone'):.2e} of peak")
+
+
+if __name__ == "__main__":
+    main()

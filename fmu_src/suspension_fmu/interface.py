@@ -19,7 +19,6 @@ INPUTS = {
     "tyre.Fx": "tyre_fx",
     "tyre.Fy": "tyre_fy",
 }
-UNIT = {"m": "m", "m/s": "m/s", "rad/s": "rad/s", "rad/s2": "rad/s2", "m/s2": "m/s2", "N": "N"}
 AXES = "chassis axes (X forward, Y left, Z up)"
 JOINT_KIND = {
     "spherical": "spherical joint", "revolute": "revolute joint", "universal": "universal joint",
@@ -44,7 +43,8 @@ def inputs(core_inputs):
     result = []
     for name, key in INPUTS.items():
         unit, text = core_inputs[key]
-        result.append(FmuVariable(name, "input", "continuous", UNIT[unit], text[0].upper() + text[1:],
+        # The core writes its units as the FMU does ("m/s2", "rad/s2").
+        result.append(FmuVariable(name, "input", "continuous", unit, text[0].upper() + text[1:],
                                   start=0.0))
     return result
 

@@ -118,7 +118,8 @@ def outputs(model):
     state_only = ()
     out += [
         FmuVariable("travel", "output", "continuous", "m", "wheel travel: wheel-centre Z relative to "
-                    "design, chassis frame (positive bump)", depends_on=state_only),
+                    "design, chassis frame (positive bump); min and max are the reach of the tables",
+                    min=model.travel[0], max=model.travel[1], depends_on=state_only),
         FmuVariable("travel_rate", "output", "continuous", "m/s", "rate of wheel travel", depends_on=state_only),
         FmuVariable("travel_acc", "output", "continuous", "m/s2", "acceleration of wheel travel",
                     depends_on=all_inputs),
@@ -142,14 +143,14 @@ def outputs(model):
                             f"force of spring element '{name}' incl. stops (positive pushing its ends apart)",
                             depends_on=state_only),
                 FmuVariable(f"{name}.length", "output", "continuous", "m", f"length of spring element '{name}'",
-                            depends_on=state_only),
+                            min=0.0, depends_on=state_only),
                 FmuVariable(f"{name}.motion_ratio", "output", "continuous", "1",
                             f"motion ratio of spring element '{name}': its compression per unit wheel travel", depends_on=state_only)]
     for name in model.dampers:
         out += [FmuVariable(f"{name}.force", "output", "continuous", "N",
                             f"force of damper element '{name}' (positive pushing its ends apart)", depends_on=state_only),
                 FmuVariable(f"{name}.length", "output", "continuous", "m", f"length of damper element '{name}'",
-                            depends_on=state_only),
+                            min=0.0, depends_on=state_only),
                 FmuVariable(f"{name}.velocity", "output", "continuous", "m/s",
                             f"extension rate of damper element '{name}'", depends_on=state_only)]
     return out

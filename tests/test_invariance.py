@@ -161,3 +161,34 @@ def test_body_split_by_a_fixed_joint_changes_nothing():
     for joint in ("E", "F", "G", "A", "B", "C", "tierod", "hub"):
         names = [f"{joint}.{q}.{c}" for q in ("force", "moment") for c in "xyz"]
         assert rows(y, names) == pytest.approx(rows(x, names), rel=1e-8, abs=1e-6)
+
+
+@pytest.mark.parametrize("name", ["double_wishbone", "hmmwv_front"])
+def test_mirrored_corner_gives_mirrored_reactions(name):
+    """The right corner made from left data: forces mirror (Fy flips), moments are pseudo-vectors
+    (Mx, Mz flip), and travel, camber, toe, element forces are the same. Rolling forward is +Y
+    spin for both wheels, so the same spin input gives the mirrored gyroscopic loads."""
+    from suspension.mechanism import check_mechanism
+    from suspension.model import mirror
+
+    left = model(name)
+    right = mirror(left, name=f"{name}_right")
+    check_mechanism(right)
+    a, b = corner(name), Corner(right)
+    assert b.static_tyre_load == pytest.approx(a.static_tyre_load, rel=1e-10)
+    for c, fy in ((a, 900.0), (b, -900.0)):
+        c.set_state(travel=0.025, rate=-0.4)
+        c.set_input("spin", 35.0)
+        c.set_input("spin_acc", 20.0)
+        c.set_input("tyre_fx", -1500.0)
+        c.set_input("tyre_fy", fy)
+    x, y = a.evaluate(), b.evaluate()
+    for joint in list(left.joints) + ["chassis"]:
+        for q, signs in (("force", (1, -1, 1)), ("moment", (-1, 1, -1))):
+            for comp, sign in zip("xyz", signs):
+                key = f"{joint}.{q}.{comp}"
+                assert y[key] == pytest.approx(sign * x[key], rel=1e-9, abs=1e-6), key
+    for key in ("travel_acc", "camber", "toe", "tyre.force.z", "wheel_centre.z"):
+        assert y[key] == pytest.approx(x[key], rel=1e-9, abs=1e-12), key
+    assert y["wheel_centre.y"] == pytest.approx(-x["wheel_centre.y"], rel=1e-12)
+    assert abs(x["toe"]) > 1e-4 or abs(x["camber"]) > 1e-4  # the angles are not trivially zero

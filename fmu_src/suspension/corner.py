@@ -59,7 +59,14 @@ class Corner:
         self.set_force_laws(model)
         self.radius = model.tyre.radius
         self.g = model.gravity
-        self.z_wc0 = float(self.tables.mech.wheel_centre0[2])
+        mech = self.tables.mech
+        self.z_wc0 = float(mech.wheel_centre0[2])
+        # Rolling forward turns every wheel about +Y: `spin` is taken about the bearing axis
+        # turned to point to +Y. Camber and toe take the axis pointing outboard (the side of the
+        # chassis-frame origin's centre line the wheel is on: +Y a left corner, -Y a right one).
+        self.spin_sign = 1.0 if mech.spin_axis0[1] >= 0.0 else -1.0
+        side = 1.0 if mech.wheel_centre0[1] >= 0.0 else -1.0
+        self.outboard = side * self.spin_sign
         self.na, self.ne = self.tables.n_accel, self.tables.n_elements
         self.ns = len(self.springs)
         self.s_min, self.s_max = self.tables.travel
@@ -133,8 +140,9 @@ class Corner:
 
     def _hold(self):
         i = self.inputs
-        return (i["road_z"], i["road_dz"], i["spin"], i["spin_acc"], i["heave_z"], i["heave_v"],
-                i["heave_a"], i["tyre_fx"], i["tyre_fy"])
+        sign = self.spin_sign
+        return (i["road_z"], i["road_dz"], sign * i["spin"], sign * i["spin_acc"], i["heave_z"],
+                i["heave_v"], i["heave_a"], i["tyre_fx"], i["tyre_fy"])
 
     def _loads(self, s, sd, tau, hold):
         """Plain-float load basis x (without s'') and the tyre force, `tau` after the hold start."""
@@ -303,7 +311,8 @@ class Corner:
         self.s, self.sd, self.t = s, sd, t_end
         zr, dzr, p, pd, zc, vc, ac, fx, fy = hold
         if dzr or pd or vc or ac:
-            self.inputs.update(road_z=zr + dzr * step, spin=p + pd * step,
+            i = self.inputs
+            self.inputs.update(road_z=zr + dzr * step, spin=i["spin"] + i["spin_acc"] * step,
                                heave_z=zc + (vc + 0.5 * ac * step) * step, heave_v=vc + ac * step)
             self._last_end = None
         else:
@@ -361,10 +370,11 @@ class Corner:
         values = (((c[0] * t + c[1]) * t + c[2]) * t + c[3]).tolist()
         na, ne, ns = self.na, self.ne, self.ns
         k = na + 2 * ne
-        ez = sc[k + 4]
+        out = self.outboard  # spin axis turned to point outboard: left +Y, right -Y
+        ex, ey, ez = out * sc[k + 2], out * sc[k + 3], out * sc[k + 4]
         values += [self.s, self.sd, x[0], sc[k], sc[k + 1], self.z_wc0 + self.s,
                    -math.asin(-1.0 if ez < -1.0 else (1.0 if ez > 1.0 else ez)),
-                   math.atan2(sc[k + 2], sc[k + 3]), x[6], self._penetration()]
+                   math.atan2(ex, abs(ey)), x[6], self._penetration()]
         for j in range(ns):
             values += [x[11 + j], sc[na + j], -sc[na + ne + j]]
         for j in range(len(self.dampers)):

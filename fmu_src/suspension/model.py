@@ -124,6 +124,35 @@ class Model:
         return replace(self, **changes)
 
 
+def mirror(model, name=None):
+    """The same corner on the other side of the vehicle: the chassis frame's XZ plane as mirror.
+
+    Points and mass centres get y -> -y; inertia tensors I -> M I M (M = diag(1, -1, 1)), kept
+    in a right-handed body frame whose Y axis is flipped; joint axes are mirrored as lines.
+    Force elements and the travel range carry over unchanged. A left corner's data thus give
+    the right corner (outputs: forces F -> M F, moments M -> -M M, camber, toe and travel equal).
+    """
+    flip = np.diag([1.0, -1.0, 1.0])
+
+    def point(p):
+        return (p[0], -p[1], p[2])
+
+    def axis(a):
+        return None if a is None else point(a)
+
+    bodies = {}
+    for key, body in model.bodies.items():
+        axes = flip @ np.array(body.axes) @ flip  # S A M with S = M: rows s_k M e_k
+        inertia = flip @ np.array(body.inertia) @ flip
+        bodies[key] = replace(body, com=point(body.com), axes=tuple(map(tuple, axes)),
+                              inertia=tuple(map(tuple, inertia)))
+    joints = {key: replace(j, axis=axis(j.axis), other_axis=axis(j.other_axis))
+              for key, j in model.joints.items()}
+    return replace(model, name=name or f"{model.name}_mirrored", points={k: point(p) for k, p in model.points.items()},
+                   bodies=bodies, joints=joints,
+                   description=f"{model.description} (mirrored in the XZ plane)".strip())
+
+
 def load_model(path, check_equations=True):
     """Read and validate a model file; raise ModelError naming file, key, value and rule.
 

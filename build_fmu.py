@@ -2,6 +2,7 @@
 
     python build_fmu.py                          # every models/*.toml into dist/
     python build_fmu.py models/hmmwv_front.toml  # one model
+    python build_fmu.py --mirror models/hmmwv_front.toml   # its right-hand corner, hmmwv_front_right.fmu
 """
 
 import argparse
@@ -19,11 +20,13 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("models", nargs="*", type=pathlib.Path, help="model files (default: models/*.toml)")
     parser.add_argument("--dist", type=pathlib.Path, default=ROOT / "dist", help="output folder")
+    parser.add_argument("--mirror", action="store_true",
+                        help="build the right-hand corner of each (left-hand) model: <name>_right.fmu")
     args = parser.parse_args(argv)
     models = args.models or sorted((ROOT / "models").glob("*.toml"))
     for path in models:
         try:
-            build_fmu(path, args.dist)
+            build_fmu(path, args.dist, mirrored=args.mirror)
         except ModelError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 1

@@ -8,6 +8,7 @@ native shim in front of pythonfmu's binary; zip reproducibly.
 
 import hashlib
 import importlib.metadata
+import json
 import shutil
 import sys
 import tempfile
@@ -19,8 +20,8 @@ from pythonfmu import FmuBuilder
 
 import suspension
 from suspension.corner import INPUTS
-from suspension.mechanism import Mechanism
-from suspension.model import load_model
+from suspension.mechanism import Mechanism, check_mechanism
+from suspension.model import load_model, mirror
 from suspension.tables import Nodes
 
 from . import interface, model_description, native, packaging
@@ -39,10 +40,10 @@ CORE_DIR = Path(suspension.__file__).parent
 ADAPTER_DIR = Path(__file__).parent
 
 
-def sources_digest(model_path):
-    """Hash of everything that makes the FMU: model file, core and adapter code, versions."""
+def sources_digest(model_path, variant=b""):
+    """Hash of everything that makes the FMU: model file, variant, core and adapter code, versions."""
     h = hashlib.sha256()
-    parts = [Path(model_path).read_bytes()]
+    parts = [Path(model_path).read_bytes(), variant]
     parts += [p.read_bytes() for p in sorted(CORE_DIR.glob("*.py"))]
     parts += [(ADAPTER_DIR / f).read_bytes() for f in ADAPTER_FILES]
     parts += [p.read_bytes() for p in sorted((ADAPTER_DIR / "native").glob("*"))]
@@ -69,11 +70,21 @@ class {name}(SuspensionSlave, Fmi2Slave):
 '''
 
 
-def build_fmu(model_path, dist, progress=print):
-    """Build `dist/<model name>.fmu` from a model file and return its path."""
+def build_fmu(model_path, dist, progress=print, mirrored=False):
+    """Build `dist/<model name>.fmu` from a model file and return its path.
+
+    `mirrored` builds the right-hand corner of a left-hand model file as `<name>_right.fmu`
+    (the FMU carries the left data and a variant.json that tells the slave to mirror it).
+    """
     model_path = Path(model_path)
     model = load_model(model_path)
-    digest = sources_digest(model_path)
+    variant = {}
+    if mirrored:
+        model = mirror(model, name=f"{model.name}_right")
+        check_mechanism(model)
+        variant = {"mirror": True, "name": model.name}
+    variant_text = json.dumps(variant, sort_keys=True)
+    digest = sources_digest(model_path, variant_text.encode())
     tag = digest[:10]
     core_name, adapter_name = f"suspension_{tag}", f"suspension_fmu_{tag}"
     dist = Path(dist)
@@ -86,6 +97,7 @@ def build_fmu(model_path, dist, progress=print):
         nodes = Nodes.solve(Mechanism(model))
         nodes.save(stage / "tables.npz")
         shutil.copy(model_path, stage / "model.toml")
+        (stage / "variant.json").write_text(variant_text + "\n")
         _copy_package(CORE_DIR, stage / core_name, [p.name for p in CORE_DIR.glob("*.py")])
         _copy_package(ADAPTER_DIR, stage / adapter_name, ADAPTER_FILES)
         (stage / "requirements.txt").write_text(_requirements())
@@ -95,8 +107,8 @@ def build_fmu(model_path, dist, progress=print):
         progress(f"{model.name}: packaging with pythonfmu {pythonfmu.__version__}")
         raw = FmuBuilder.build_FMU(script, dest=tmp / "raw",
                                    project_files=[stage / core_name, stage / adapter_name,
-                                                  stage / "model.toml", stage / "tables.npz",
-                                                  stage / "requirements.txt"])
+                                                  stage / "model.toml", stage / "variant.json",
+                                                  stage / "tables.npz", stage / "requirements.txt"])
         _forget_modules(stage, core_name, adapter_name, script.stem)
         unpacked = tmp / "fmu"
         with zipfile.ZipFile(raw) as z:

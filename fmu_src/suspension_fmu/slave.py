@@ -18,6 +18,7 @@ from . import interface
 
 MODEL_FILE = "model.toml"
 TABLES_FILE = "tables.npz"
+VARIANT_FILE = "variant.json"
 
 
 class SuspensionSlave(Fmi2Slave):
@@ -31,6 +32,9 @@ class SuspensionSlave(Fmi2Slave):
         folder = Path(self.resources)
         # The build checked the equations and solved the tables: only the data checks here.
         self.base_model = core.model.load_model(folder / MODEL_FILE, check_equations=False)
+        variant = json.loads((folder / VARIANT_FILE).read_text())
+        if variant.get("mirror"):  # a right-hand corner built from left-hand data
+            self.base_model = core.model.mirror(self.base_model, name=variant["name"])
         self.tables_file = folder / TABLES_FILE
         self.spec = interface.variables(self.base_model, core.corner.INPUTS)
         self.names = [v.name for v in self.spec]

@@ -5,7 +5,8 @@
 Over the 50 mm bump of tests/test_convergence.py: joint forces of the corner against DOP853 at
 rtol 1e-10 on 4x finer tables with exact reactions, and the change when the internal step is
 halved; for the double wishbone also against the absolute-coordinate DAE of
-tests/test_dae_reference.py. All as fractions of each force component's peak.
+tests/test_dae_reference.py. All as fractions of each force component's peak. Then the energy
+drift of tests/test_conservation.py.
 """
 
 import pathlib
@@ -15,6 +16,7 @@ import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
 
+import test_conservation as cons  # noqa: E402
 import test_convergence as conv  # noqa: E402
 import test_dae_reference as dae  # noqa: E402
 from conftest import corner, model  # noqa: E402
@@ -55,12 +57,32 @@ def dae_error(name):
     return (np.abs(got - expected).max(axis=0) / np.maximum(peak, 1e-6 * peak.max())).max()
 
 
+def energy_drift(name):
+    """Largest energy change over 5 s without damping, as a fraction of the released energy."""
+    from suspension.corner import Corner
+    from suspension.forces import SpringLaw
+    from suspension.mechanism import Mechanism
+    m = cons.undamped(model(name))
+    c = Corner(m, tables=corner(name).tables)
+    mech, laws = Mechanism(m), [SpringLaw(s) for s in m.springs.values()]
+    c.set_state(travel=0.01, rate=0.0)
+    e_eq, e0 = cons.energy(mech, c, 0.0, 0.0, laws), cons.energy(mech, c, 0.01, 0.0, laws)
+    worst = 0.0
+    for k in range(50):
+        for _ in range(100):
+            c.advance(c.t + 1e-3)
+        worst = max(worst, abs(cons.energy(mech, c, c.s, c.sd, laws) - e0) / (e0 - e_eq))
+    return worst
+
+
 def main():
     print(f"{'model':16} {'vs DOP853+exact':>16} {'half step change':>17} {'peak force':>11}")
     for name in ("swing_arm", "double_wishbone", "hmmwv_front"):
         err, change, peak = convergence(name)
         print(f"{name:16} {err:16.2e} {change:17.2e} {peak:9.0f} N", flush=True)
     print(f"\ndouble_wishbone against the absolute-coordinate DAE: {dae_error('double_wishbone'):.2e} of peak")
+    for name in ("swing_arm", "double_wishbone", "hmmwv_front"):
+        print(f"{name}: energy drift over 5 s without damping {energy_drift(name):.2e} of the released energy")
 
 
 if __name__ == "__main__":

@@ -141,7 +141,7 @@ class SuspensionSlave(Fmi2Slave):
         core = self.core
         model, rebuild = self._model()
         if rebuild:
-            self.log("geometry or masses changed: solving the kinematic tables (about a second)")
+            self.log("geometry or masses changed: solving the kinematic tables (one to two seconds)")
             tables = core.tables.Tables.build(model)
         else:
             tables = core.tables.Tables(core.mechanism.Mechanism(model), core.tables.Nodes.load(self.tables_file))

@@ -75,6 +75,23 @@ def energy_drift(name):
     return worst
 
 
+def constraint_error(name):
+    """Worst joint position error (m) of the interpolated poses over 60 s of rough road."""
+    from suspension.constraints import Pose
+    c = corner(name)
+    mech = c.tables.mech
+    road = cons.rough_road(2, 60.0, 1e-3, 0.01)
+    worst = 0.0
+    for k in range(len(road) - 1):
+        c.set_input("road_z", road[k])
+        c.set_input("road_dz", (road[k + 1] - road[k]) / 1e-3)
+        c.advance((k + 1) * 1e-3)
+        if k % 10 == 0:
+            pose = Pose(c.tables.r(c.s), c.tables.R(c.s))
+            worst = max(worst, np.abs(mech.residual(pose, with_driver=False)).max())
+    return worst
+
+
 def main():
     print(f"{'model':16} {'vs DOP853+exact':>16} {'half step change':>17} {'peak force':>11}")
     for name in ("swing_arm", "double_wishbone", "hmmwv_front"):
@@ -82,7 +99,8 @@ def main():
         print(f"{name:16} {err:16.2e} {change:17.2e} {peak:9.0f} N", flush=True)
     print(f"\ndouble_wishbone against the absolute-coordinate DAE: {dae_error('double_wishbone'):.2e} of peak")
     for name in ("swing_arm", "double_wishbone", "hmmwv_front"):
-        print(f"{name}: energy drift over 5 s without damping {energy_drift(name):.2e} of the released energy")
+        print(f"{name}: energy drift over 5 s without damping {energy_drift(name):.2e} of the released "
+              f"energy; worst joint position error over 60 s of rough road {constraint_error(name):.2e} m")
 
 
 if __name__ == "__main__":

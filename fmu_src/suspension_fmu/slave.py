@@ -167,7 +167,7 @@ class SuspensionSlave(Fmi2Slave):
     def exit_initialization_mode(self):
         try:
             self.corner = self._build()
-            self.positions = [self.corner.output_names.index(n) for n in self.output_names]
+            self.runs = self._runs()
             self.failed = None
         except (ValueError, self.core.model.ModelError) as exc:
             self.failed = str(exc)
@@ -206,9 +206,22 @@ class SuspensionSlave(Fmi2Slave):
             self._error(f"outputs not available: {exc}")
             return
         values = self.values
-        for vr, k in zip(self.outputs, self.positions):
-            values[vr] = out[k]
+        for vr0, vr1, k0, k1 in self.runs:
+            values[vr0:vr1] = out[k0:k1]
         self.fresh = True
+
+    def _runs(self):
+        """Output value references and the core's output positions as contiguous runs
+        (vr0, vr1, k0, k1): a refresh is then a few slice copies, not one per output."""
+        positions = [self.corner.output_names.index(n) for n in self.output_names]
+        runs = []
+        for vr, k in zip(self.outputs, positions):
+            if runs and runs[-1][1] == vr and runs[-1][3] == k:
+                vr0, _, k0, _ = runs[-1]
+                runs[-1] = (vr0, vr + 1, k0, k + 1)
+            else:
+                runs.append((vr, vr + 1, k, k + 1))
+        return runs
 
     # -- FMU state: the whole state, so that restore and replay is bit-identical --------------
 
@@ -225,7 +238,7 @@ class SuspensionSlave(Fmi2Slave):
         else:
             if self.corner is None:
                 self.corner = self._build()
-                self.positions = [self.corner.output_names.index(n) for n in self.output_names]
+                self.runs = self._runs()
             self.corner.restore(tuple(state["corner"]))
         self.fresh = False
 

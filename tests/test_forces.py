@@ -52,3 +52,12 @@ def test_tyre_never_pulls():
     assert tyre_force(2e5, 500.0, -0.001, -3.0) == 0.0  # in the air
     assert tyre_force(2e5, 500.0, 0.001, -1.0) == 0.0  # unloading faster than the spring: no pull
     assert tyre_force(2e5, 500.0, 0.001, 1.0) == pytest.approx(700.0)
+
+
+def test_table_scale_multiplies_the_table_not_the_stops():
+    x, y = (-0.1, 0.0, 0.1), (-2000.0, 0.0, 3000.0)
+    base = SpringLaw(spring(table=(x, y), bump_stop=Stop(0.25, 3e5)))
+    scaled = SpringLaw(spring(table=(x, y), bump_stop=Stop(0.25, 3e5), table_scale=1.5))
+    assert scaled(0.35) == pytest.approx(1.5 * base(0.35))  # off the stop
+    stop = 3e5 * 0.05
+    assert scaled(0.2) - stop == pytest.approx(1.5 * (base(0.2) - stop))  # on the stop

@@ -47,7 +47,10 @@ class SpringLaw:
     def __init__(self, spring):
         self.free_length = spring.free_length
         self.k = spring.stiffness
-        self.curve = Curve(*spring.table) if spring.table is not None else None
+        self.curve = None
+        if spring.table is not None:
+            x, y = spring.table
+            self.curve = Curve(x, [spring.table_scale * f for f in y])
         self.bump = spring.bump_stop
         self.rebound = spring.rebound_stop
 

@@ -75,6 +75,7 @@ class Spring:
     table: tuple | None = None  # ((deflection m...), (force N...)) compression positive
     bump_stop: Stop | None = None
     rebound_stop: Stop | None = None
+    table_scale: float = 1.0  # multiplies the table's forces (a design-study knob)
 
 
 @dataclass(frozen=True)

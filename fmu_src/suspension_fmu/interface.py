@@ -71,6 +71,10 @@ def parameters(model):
             p.append(FmuVariable(f"{name}.stiffness", "parameter", "tunable", "N/m",
                                  f"rate of linear spring element '{name}'", start=spring.stiffness,
                                  initial="exact", min=0.0))
+        else:
+            p.append(FmuVariable(f"{name}.table_scale", "parameter", "tunable", "1",
+                                 f"factor on the force table of spring element '{name}' (stops "
+                                 "excluded)", start=spring.table_scale, initial="exact", min=0.0))
     for name, damper in model.dampers.items():
         for side in ("bump", "rebound"):
             value = getattr(damper, side)

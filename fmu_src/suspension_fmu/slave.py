@@ -126,6 +126,8 @@ class SuspensionSlave(Fmi2Slave):
             changes = {"free_length": self._named(f"{name}.free_length")}
             if spring.stiffness is not None:
                 changes["stiffness"] = self._named(f"{name}.stiffness")
+            else:
+                changes["table_scale"] = self._named(f"{name}.table_scale")
             out[name] = dataclasses.replace(spring, **changes)
         return out
 

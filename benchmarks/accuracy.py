@@ -34,27 +34,8 @@ def convergence(name):
 
 
 def dae_error(name):
-    m, c = model(name), corner(name)
-    ref = dae.Reference(m, c.ground_z)
-    times = np.round(np.arange(0.0, dae.DURATION + dae.H / 2, dae.H), 12)
-    z = dae.bump(times)
-    dz = np.diff(z) / dae.H
-    y = dae.initial_state(ref.mech, 0.0, 0.0)
-    got, expected = [], []
-    from scipy.integrate import solve_ivp
-    for k in range(len(times) - 1):
-        c.set_input("road_z", z[k])
-        c.set_input("road_dz", dz[k])
-        out = c.evaluate()
-        got.append([out[f"{j}.force.{q}"] for j in m.joints for q in "xyz"])
-        expected.append(ref.joint_forces(y, z[k], dz[k]))
-        road = lambda t, z0=z[k], rate=dz[k], t0=times[k]: z0 + rate * (t - t0)
-        y = solve_ivp(ref.derivative, (times[k], times[k + 1]), y, method="DOP853", rtol=1e-10,
-                      atol=1e-12, args=(road, dz[k])).y[:, -1]
-        c.advance(times[k + 1])
-    got, expected = np.array(got), np.array(expected)
-    peak = np.abs(expected).max(axis=0)
-    return (np.abs(got - expected).max(axis=0) / np.maximum(peak, 1e-6 * peak.max())).max()
+    got, expected, _, _, _ = dae.compare(name)
+    return dae.peak_error(got, expected)
 
 
 def energy_drift(name):

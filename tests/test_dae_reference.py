@@ -153,8 +153,9 @@ def initial_state(mech, s, sd):
     return np.concatenate([r.reshape(-1), R.reshape(-1), (st.jv * sd).reshape(-1), (st.jw * sd).reshape(-1)])
 
 
-@pytest.mark.parametrize("name", ["double_wishbone"])
-def test_reduced_corner_matches_the_absolute_coordinate_dae(name):
+def compare(name):
+    """Drive the corner and the DAE with the same bump; return joint forces of both (rows per
+    communication point), the reference's wheel travel and the reference itself at the end."""
     m = model(name)
     c = corner(name)
     ref = Reference(m, c.ground_z)
@@ -169,18 +170,26 @@ def test_reduced_corner_matches_the_absolute_coordinate_dae(name):
         out = c.evaluate()
         got.append([out[f"{j}.force.{q}"] for j in m.joints for q in "xyz"])
         expected.append(ref.joint_forces(y, z[k], dz[k]))
-        wc = ref.unpack(y)[0][ref.wheel] + ref.unpack(y)[1][ref.wheel] @ ref.u_wc
-        travel_ref.append(wc[2] - ref.mech.wheel_centre0[2])
-        t0 = times[k]
-        road = lambda t, z0=z[k], rate=dz[k], t0=t0: z0 + rate * (t - t0)
-        sol = solve_ivp(ref.derivative, (t0, times[k + 1]), y, method="DOP853", rtol=1e-10,
+        r, R, _, _ = ref.unpack(y)
+        travel_ref.append((r[ref.wheel] + R[ref.wheel] @ ref.u_wc)[2] - ref.mech.wheel_centre0[2])
+        road = lambda t, z0=z[k], rate=dz[k], t0=times[k]: z0 + rate * (t - t0)
+        sol = solve_ivp(ref.derivative, (times[k], times[k + 1]), y, method="DOP853", rtol=1e-10,
                         atol=1e-12, args=(road, dz[k]))
         assert sol.success
         y = sol.y[:, -1]
         c.advance(times[k + 1])
-    got, expected = np.array(got), np.array(expected)
+    return np.array(got), np.array(expected), travel_ref, ref, y
+
+
+def peak_error(got, expected):
     peak = np.abs(expected).max(axis=0)
-    error = (np.abs(got - expected).max(axis=0) / np.maximum(peak, 1e-6 * peak.max())).max()
+    return (np.abs(got - expected).max(axis=0) / np.maximum(peak, 1e-6 * peak.max())).max()
+
+
+@pytest.mark.parametrize("name", ["double_wishbone"])
+def test_reduced_corner_matches_the_absolute_coordinate_dae(name):
+    got, expected, travel_ref, ref, y = compare(name)
+    error = peak_error(got, expected)
     assert np.abs(expected).max() > 1000.0
     assert max(travel_ref) > 0.03  # the bump really moved the wheel
     assert error < 1e-5, f"joint forces differ from the DAE reference by {error:.3g} of their peak"

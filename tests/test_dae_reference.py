@@ -129,22 +129,13 @@ class Reference:
             a = self.mech.index[joint.body]
             force = np.zeros(3)
             row = sl.start
-            for prim in [p for p in _primitives(self.mech, sl)]:
+            for prim in self.mech.primitives_of(joint.name):
                 for body, block in prim.jac(pose):
                     if body == a:
                         force += block[:, :3].T @ lam[row:row + prim.size]
                 row += prim.size
             out += list(force)
         return np.array(out)
-
-
-def _primitives(mech, sl):
-    row, found = 0, []
-    for prim in mech.primitives:
-        if sl.start <= row < sl.stop:
-            found.append(prim)
-        row += prim.size
-    return found
 
 
 def initial_state(mech, s, sd):

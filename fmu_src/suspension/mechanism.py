@@ -114,6 +114,16 @@ class Mechanism:
         return Element(e.name, a, self.local(a, self.model.point(e.point)),
                        b, self.local(b, self.model.point(e.other_point)))
 
+    def primitives_of(self, joint_name):
+        """The constraint primitives of one joint, in the order of its multiplier rows."""
+        sl = self.joint_slices[joint_name]
+        row, found = 0, []
+        for prim in self.primitives:
+            if sl.start <= row < sl.stop:
+                found.append(prim)
+            row += prim.size
+        return found
+
     # -- equations --------------------------------------------------------------------------
 
     def design_pose(self):
@@ -260,7 +270,7 @@ class Station:
         WF, WM = np.zeros((3, mech.m + 1)), np.zeros((3, mech.m + 1))
         WFc, WMc = np.zeros((3, mech.m + 1)), np.zeros((3, mech.m + 1))
         row = sl.start
-        for prim in _prims(mech, sl):
+        for prim in mech.primitives_of(joint_name):
             cols = slice(row, row + prim.size)
             for body, block in prim.jac(p):
                 if body == a:
@@ -278,16 +288,6 @@ class Station:
         """Matrix taking chassis-axes components to the body frame's (model `axes`) components."""
         i = self.mech.index[body_name]
         return self.mech.axes[i] @ self.pose.R[i].T
-
-
-def _prims(mech, sl):
-    """The primitives whose rows are the slice `sl` of the multiplier vector."""
-    row, found = 0, []
-    for prim in mech.primitives:
-        if sl.start <= row < sl.stop:
-            found.append(prim)
-        row += prim.size
-    return found
 
 
 def check_mechanism(model):
@@ -334,8 +334,8 @@ def check_mechanism(model):
 
 def _worst_joint(mech, pose):
     worst, best = None, -1.0
-    for name, sl in mech.joint_slices.items():
-        err = np.abs(np.concatenate([p.phi(pose) for p in _prims(mech, sl)])).max()
+    for name in mech.joint_slices:
+        err = np.abs(np.concatenate([p.phi(pose) for p in mech.primitives_of(name)])).max()
         if err > best:
             worst, best = name, err
     return worst

@@ -44,7 +44,7 @@ CASES = [
     ("missing source",
      lambda t: edit(t, 'source = "standard gravity"', 'source = ""'),
      [r"gravity\.g\]\.source", "non-empty"]),
-    ("cannot be assembled at design",
+    ("wheel mass centre off its spin axis",
      lambda t: edit(t, 'wheel_centre   = { value = [0.0, 0.45, 0.0]', 'wheel_centre   = { value = [0.0, 0.45, 0.02]')
      .replace('com     = "wheel_centre"', 'com     = { value = [0.0, 0.45, 0.0], unit = "m", source = "test" }'),
      [r"bodies\.wheel\]\.com", "off the spin axis"]),

@@ -176,7 +176,7 @@ class Corner:
         extra = [1, 2, 3, 6, 7, 8, 9]
         self._core = [tuple(row[k] for k in core) for row in tables.coef]
         self._extra = [tuple(row[k] for k in extra) for row in tables.coef]
-        spline = tables._scalars
+        spline = tables.scalar_spline
         self._s0, self._inv_h, self._last = spline.s0, 1.0 / spline.h, spline.last
         self._knots = [spline.s0 + i * spline.h for i in range(spline.last + 1)]
 
@@ -305,9 +305,8 @@ class Corner:
         state = last[3] if last is not None and last[:3] == (s, sd, hold) else self._rhs(s, sd, 0.0, hold)
         for i in range(n):
             s, sd, state = self._substep(s, sd, state, i * h, h, hold)
-        if not (math.isfinite(s) and math.isfinite(sd)):
-            raise InputError(f"integration diverged at t = {t_end:.6g} s (travel {s}, rate {sd})")
-        self._check_travel(s, f"travel at t = {t_end:.6g} s")
+        # No range check here: every substep ends with an evaluation of the right-hand side
+        # at its end state, which refuses a travel (or a NaN) outside the tables.
         self.s, self.sd, self.t = s, sd, t_end
         zr, dzr, p, pd, zc, vc, ac, fx, fy = hold
         if dzr or pd or vc or ac:

@@ -85,9 +85,6 @@ class DamperLaw:
             return -self.rebound(rate)
         return self.bump(-rate)
 
-    def regime(self, length):
-        return ()
-
 
 def tyre_force(k, c, penetration, rate):
     """Vertical tyre force (N): a spring-damper that pushes and never pulls (lift-off)."""

@@ -133,8 +133,8 @@ class Tables:
                              nodes.spin_axis])
         self.n_accel = accel.shape[1]
         self.n_elements = nodes.length.shape[1]
-        self._scalars = Spline(nodes.s, scalars)
-        c = self._scalars.c
+        self.scalar_spline = Spline(nodes.s, scalars)
+        c = self.scalar_spline.c
         # Plain-float copy for the integrator: per interval, per scalar, (a, b, c, d).
         self.coef = [[tuple(float(v) for v in c[:, i, j]) for j in range(c.shape[2])]
                      for i in range(c.shape[1])]
@@ -152,9 +152,5 @@ class Tables:
     def scalars(self, s):
         """Plain floats at travel s: EOM coefficients, element lengths and length rates,
         wheel-centre X and Y, spin axis X, Y, Z."""
-        s0, h = self._scalars.s0, self._scalars.h
-        i = int((s - s0) / h)
-        last = self._scalars.last
-        i = 0 if i < 0 else (last if i > last else i)
-        t = s - (s0 + i * h)
+        i, t = self.scalar_spline.interval(s)
         return [((a * t + b) * t + c) * t + d for a, b, c, d in self.coef[i]]

@@ -168,8 +168,7 @@ class SuspensionSlave(Fmi2Slave):
 
     def exit_initialization_mode(self):
         try:
-            self.corner = self._build()
-            self.runs = self._runs()
+            self._install(self._build())
             self.failed = None
         except (ValueError, self.core.model.ModelError) as exc:
             self.failed = str(exc)
@@ -212,6 +211,10 @@ class SuspensionSlave(Fmi2Slave):
             values[vr0:vr1] = out[k0:k1]
         self.fresh = True
 
+    def _install(self, corner):
+        self.corner = corner
+        self.runs = self._runs()
+
     def _runs(self):
         """Output value references and the core's output positions as contiguous runs
         (vr0, vr1, k0, k1): a refresh is then a few slice copies, not one per output."""
@@ -239,8 +242,7 @@ class SuspensionSlave(Fmi2Slave):
             self.corner = None
         else:
             if self.corner is None:
-                self.corner = self._build()
-                self.runs = self._runs()
+                self._install(self._build())
             self.corner.restore(tuple(state["corner"]))
         self.fresh = False
 

@@ -36,3 +36,22 @@ def model_name(request):
     if not (MODELS / f"{request.param}.toml").exists():
         pytest.skip(f"models/{request.param}.toml is not there yet")
     return request.param
+
+
+@pytest.fixture(scope="session")
+def fmus(tmp_path_factory):
+    """name -> Fmu (tests/fmu_helpers.py) for the three models, plus "double_wishbone.again" (a
+    second build of the same model into another folder). One fixture for every test module:
+    pythonfmu's builder imports the slave script, so building must happen before any FMU runs
+    in this process, and a session fixture built on first use does that once."""
+    from fmu_helpers import unpack
+    from suspension_fmu.build import build_fmu
+
+    out = tmp_path_factory.mktemp("fmu_build")
+    result = {}
+    for name in MODEL_NAMES:
+        fmu_file = build_fmu(MODELS / f"{name}.toml", out / "dist", progress=lambda *_: None)
+        result[name] = unpack(fmu_file, out / "unzipped" / name)
+    again = build_fmu(MODELS / "double_wishbone.toml", out / "again", progress=lambda *_: None)
+    result["double_wishbone.again"] = unpack(again, out / "unzipped" / "again")
+    return result

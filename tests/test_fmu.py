@@ -44,20 +44,6 @@ def quiet(*_):
     pass
 
 
-@pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
-    """name -> Fmu for the three models, plus "double_wishbone.again" (a second build of the
-    same model into another folder). Built here, before any FMU runs in this process."""
-    out = tmp_path_factory.mktemp("fmu_build")
-    result = {}
-    for name in MODEL_NAMES:
-        fmu_file = build_fmu(MODELS / f"{name}.toml", out / "dist", progress=quiet)
-        result[name] = unpack(fmu_file, out / "unzipped" / name)
-    again = build_fmu(MODELS / "double_wishbone.toml", out / "again", progress=quiet)
-    result["double_wishbone.again"] = unpack(again, out / "unzipped" / "again")
-    return result
-
-
 @pytest.fixture(params=MODEL_NAMES)
 def fmu(request, fmus):
     return fmus[request.param]
@@ -290,6 +276,11 @@ def _max_travel(fmu):
     return f"{float(var.max):.6g}"
 
 
+def _min(fmu, name):
+    (var,) = fmu.variables(prefix=name, suffix=name)
+    return f"{float(var.min):.6g}"
+
+
 FAULTS = {
     # id: (before initialization?, call, words the message must contain)
     "road_nan": (False, lambda s, f: s.setReal([f.vr["road.z"]], [math.nan]),
@@ -308,7 +299,7 @@ FAULTS = {
                                                 communicationStepSize=H),
                    lambda f: ["fmi2DoStep", "t = 0.5 s", f"at t = {K6 * H:g}"]),
     "parameter_out_of_range": (True, lambda s, f: s.setReal([f.vr["tyre.stiffness"]], [-1.0]),
-                               lambda f: ["tyre.stiffness", "-1", "minimum 0 N/m"]),
+                               lambda f: ["tyre.stiffness", "-1", f"minimum {_min(f, 'tyre.stiffness')} N/m"]),
     "fixed_parameter_after_init": (False, lambda s, f: s.setReal([f.vr["gravity"]], [9.0]),
                                    lambda f: ["gravity", "fixed parameter"]),
 }

@@ -24,6 +24,9 @@ from .tables import Tables
 
 DEFAULT_MAX_STEP = 1e-3  # s, internal Runge-Kutta step (convergence tests check it)
 MAX_ADVANCE = 100.0  # s: one advance longer than this is refused as absurd
+# Internal steps one advance may take: about 2 s of work at ~20 us a step. Checked before the
+# step starts, so that no call hangs (1e-6 s steps over 100 s would take half an hour).
+MAX_INTERNAL_STEPS = 100_000
 EVENT_BISECTIONS = 12  # switch located to max_step / 4096
 DAMPER_REST = 1e-6  # m/s: damper direction changes slower than this are not located
 
@@ -47,6 +50,15 @@ class InputError(ValueError):
 
 class TravelError(InputError):
     """The motion would take the mechanism beyond the travel it can reach."""
+
+
+def check_road(road_z, heave_z, s_max):
+    """Refuse a road higher above the chassis design road than the mechanism reaches."""
+    rel = road_z - heave_z
+    if rel > s_max:
+        raise TravelError(f"road height {road_z:.6g} m with chassis heave {heave_z:.6g} m puts the road "
+                          f"{rel:.6g} m above the chassis design road: beyond the reach of the "
+                          f"mechanism (max travel {s_max:.6g} m)")
 
 
 class Corner:
@@ -86,27 +98,28 @@ class Corner:
 
     def set_input(self, name, value):
         """Set one input; refuses a non-finite value or a road beyond the mechanism's reach."""
-        if name not in INPUTS:
-            raise InputError(f"unknown input {name!r} (inputs: {sorted(INPUTS)})")
-        value = float(value)
-        if not math.isfinite(value):
-            raise InputError(f"input {name} = {value}: must be a finite number")
-        if name in ("road_z", "heave_z"):
-            other = self.inputs["heave_z" if name == "road_z" else "road_z"]
-            rel = (value - other) if name == "road_z" else (other - value)
-            if rel > self.s_max:
-                raise TravelError(f"input {name} = {value:.6g} m: road {rel:.6g} m above the chassis "
-                                  f"design road is beyond the reach of the mechanism (max travel "
-                                  f"{self.s_max:.6g} m)")
-        self.inputs[name] = value
+        self.set_inputs({name: value})
+
+    def set_inputs(self, changes):
+        """Set several inputs at once, all or none: the road's reach is judged on the result."""
+        new = dict(self.inputs)
+        for name, value in changes.items():
+            if name not in INPUTS:
+                raise InputError(f"unknown input {name!r} (inputs: {sorted(INPUTS)})")
+            value = float(value)
+            if not math.isfinite(value):
+                raise InputError(f"input {name} = {value}: must be a finite number")
+            new[name] = value
+        check_road(new["road_z"], new["heave_z"], self.s_max)
+        self.inputs = new
         self._cache = self._values = None
 
     def set_force_laws(self, model):
         """Take spring, damper and tyre data from `model` (same geometry and masses), keeping
-        the state and the road reference: what a tunable parameter change means."""
-        self.model = model
-        self.springs = [SpringLaw(s) for s in model.springs.values()]
-        self.dampers = [DamperLaw(d) for d in model.dampers.values()]
+        the state and the road reference: what a tunable parameter change means. All or none."""
+        springs = [SpringLaw(s) for s in model.springs.values()]
+        dampers = [DamperLaw(d) for d in model.dampers.values()]
+        self.model, self.springs, self.dampers = model, springs, dampers
         self.k_t, self.c_t = model.tyre.stiffness, model.tyre.damping
         self._cache = self._values = self._last_end = None
 
@@ -131,6 +144,13 @@ class Corner:
         self.inputs = dict(zip(INPUTS, snap[3:]))
         self._cache = self._values = None
 
+    def _reach_error(self, s, tau):
+        if not math.isfinite(s):
+            return InputError(f"the integration diverged (travel {s} m at t = {self.t + tau:.6g} s): "
+                              "take a smaller solver.max_step or smaller input rates")
+        return TravelError(f"travel {s:+.6g} m is beyond the reach of the mechanism "
+                           f"({self.s_min:+.6g} .. {self.s_max:+.6g} m) at t = {self.t + tau:.6g} s")
+
     def _check_travel(self, s, what):
         if not (self.s_min <= s <= self.s_max):
             raise TravelError(f"{what} = {s:+.6g} m is beyond the reach of the mechanism "
@@ -147,8 +167,7 @@ class Corner:
     def _loads(self, s, sd, tau, hold):
         """Plain-float load basis x (without s'') and the tyre force, `tau` after the hold start."""
         if not (self.s_min <= s <= self.s_max):
-            raise TravelError(f"travel {s:+.6g} m is beyond the reach of the mechanism "
-                              f"({self.s_min:+.6g} .. {self.s_max:+.6g} m) at t = {self.t + tau:.6g} s")
+            raise self._reach_error(s, tau)
         zr, dzr, p, pd, zc, vc, ac, fx, fy = hold
         zr += dzr * tau
         p += pd * tau
@@ -186,8 +205,7 @@ class Corner:
         The hot path: plain floats, the table row evaluated inline, rarely-used terms skipped.
         """
         if not (self.s_min <= s <= self.s_max):
-            raise TravelError(f"travel {s:+.6g} m is beyond the reach of the mechanism "
-                              f"({self.s_min:+.6g} .. {self.s_max:+.6g} m) at t = {self.t + tau:.6g} s")
+            raise self._reach_error(s, tau)
         zr, dzr, p, pd, zc, vc, ac, fx, fy = hold
         vc += ac * tau
         i = int((s - self._s0) * self._inv_h)
@@ -296,6 +314,11 @@ class Corner:
         if step > MAX_ADVANCE:
             raise InputError(f"communication step {step:.6g} s: longer than the limit {MAX_ADVANCE:g} s")
         n = max(1, math.ceil(step / self.max_step - 1e-9))
+        if n > MAX_INTERNAL_STEPS:
+            raise InputError(f"communication step {step:.6g} s needs {n} internal steps of at most "
+                             f"{self.max_step:.6g} s (solver.max_step), more than the bound "
+                             f"{MAX_INTERNAL_STEPS}: take a shorter communication step (at most "
+                             f"{MAX_INTERNAL_STEPS * self.max_step:.6g} s) or a larger solver.max_step")
         h = step / n
         hold = self._hold()
         s, sd = self.s, self.sd

@@ -19,6 +19,28 @@ INPUTS = {
     "tyre.Fx": "tyre_fx",
     "tyre.Fy": "tyre_fy",
 }
+# Limits beyond which a finite input is absurd, whatever the model (assumed, with the reason;
+# README "Faults"). A master gets fmi2Error for a value outside them, as for NaN.
+INPUT_RANGES = {
+    "road.z": (-1.0, 1.0),  # m: more than 1 m under one tyre is a wall or a cliff, not a road
+    "road.dz": (-100.0, 100.0),  # m/s: a 45 degree ramp taken at 360 km/h
+    "wheel.spin": (-1000.0, 1000.0),  # rad/s: 1080 km/h at a 0.3 m rolling radius
+    "wheel.spin_acc": (-1.0e4, 1.0e4),  # rad/s2: a wheel locked from 100 rad/s in 10 ms
+    "chassis.heave.z": (-1.0, 1.0),  # m: beyond any suspension's travel, as road.z
+    "chassis.heave.v": (-20.0, 20.0),  # m/s: the speed of a 20 m free fall
+    "chassis.heave.a": (-1000.0, 1000.0),  # m/s2: 100 g, a crash pulse
+    "tyre.Fx": (-2.0e5, 2.0e5),  # N: 20 t, ten times a heavy corner's load
+    "tyre.Fy": (-2.0e5, 2.0e5),  # N: as tyre.Fx
+}
+# Parameter limits (assumed, with the reason): a value beyond them describes another machine.
+HARDPOINT_SHIFT = 0.25  # m: a hardpoint moved further than this from design is another suspension
+FREE_LENGTH_FACTORS = (0.25, 4.0)  # x the spring's design length
+SPRING_RATE_MAX = 1.0e7  # N/m: 100x a heavy truck's suspension spring
+TABLE_SCALE_MAX = 10.0  # x the tabulated spring force
+DAMPING_MAX = 1.0e6  # N.s/m: 50x a heavy truck's damper
+TYRE_RATE_RANGE = (1.0e3, 1.0e8)  # N/m: a zero rate has no static deflection; 1e8 is a steel wheel
+TYRE_DAMPING_MAX = 1.0e5  # N.s/m: 25x a truck tyre's
+MASS_RANGE = (1.0e-3, 1.0e4)  # kg: every body has mass (model files require it); 10 t is no corner
 AXES = "chassis axes (X forward, Y left, Z up)"
 JOINT_KIND = {
     "spherical": "spherical joint", "revolute": "revolute joint", "universal": "universal joint",
@@ -44,8 +66,9 @@ def inputs(core_inputs):
     for name, key in INPUTS.items():
         unit, text = core_inputs[key]
         # The core writes its units as the FMU does ("m/s2", "rad/s2").
+        lo, hi = INPUT_RANGES[name]
         result.append(FmuVariable(name, "input", "continuous", unit, text[0].upper() + text[1:],
-                                  start=0.0))
+                                  start=0.0, min=lo, max=hi))
     return result
 
 
@@ -64,38 +87,51 @@ def parameters(model):
                      "largest internal Runge-Kutta step; communication steps are split into equal "
                      "internal steps no longer than this", start=1e-3, initial="exact", min=1e-6, max=1e-2)]
     for name, spring in model.springs.items():
+        design = _distance(model.points[spring.point], model.points[spring.other_point])
+        lo, hi = (f * design for f in FREE_LENGTH_FACTORS)
         p.append(FmuVariable(f"{name}.free_length", "parameter", "tunable", "m",
-                             f"free length of spring element '{name}'", start=spring.free_length,
-                             initial="exact", min=0.0))
+                             f"free length of spring element '{name}' (limits: "
+                             f"{FREE_LENGTH_FACTORS[0]:g} to {FREE_LENGTH_FACTORS[1]:g} x its design "
+                             f"length {design:.6g} m)", start=spring.free_length,
+                             initial="exact", min=min(lo, spring.free_length), max=max(hi, spring.free_length)))
         if spring.stiffness is not None:
             p.append(FmuVariable(f"{name}.stiffness", "parameter", "tunable", "N/m",
                                  f"rate of linear spring element '{name}'", start=spring.stiffness,
-                                 initial="exact", min=0.0))
+                                 initial="exact", min=0.0, max=max(SPRING_RATE_MAX, spring.stiffness)))
         else:
             p.append(FmuVariable(f"{name}.table_scale", "parameter", "tunable", "1",
                                  f"factor on the force table of spring element '{name}' (stops "
-                                 "excluded)", start=spring.table_scale, initial="exact", min=0.0))
+                                 "excluded)", start=spring.table_scale, initial="exact", min=0.0,
+                                 max=max(TABLE_SCALE_MAX, spring.table_scale)))
     for name, damper in model.dampers.items():
         for side in ("bump", "rebound"):
             value = getattr(damper, side)
             if not isinstance(value, tuple):
                 p.append(FmuVariable(f"{name}.{side}", "parameter", "tunable", "N.s/m",
                                      f"{side} damping coefficient of damper element '{name}'", start=value,
-                                     initial="exact", min=0.0))
+                                     initial="exact", min=0.0, max=max(DAMPING_MAX, value)))
     tyre = model.tyre
     p += [FmuVariable("tyre.stiffness", "parameter", "tunable", "N/m", "tyre vertical stiffness",
-                      start=tyre.stiffness, initial="exact", min=0.0),
+                      start=tyre.stiffness, initial="exact", min=min(TYRE_RATE_RANGE[0], tyre.stiffness),
+                      max=max(TYRE_RATE_RANGE[1], tyre.stiffness)),
           FmuVariable("tyre.damping", "parameter", "tunable", "N.s/m", "tyre vertical damping",
-                      start=tyre.damping, initial="exact", min=0.0)]
+                      start=tyre.damping, initial="exact", min=0.0, max=max(TYRE_DAMPING_MAX, tyre.damping))]
     for name, body in model.bodies.items():
         p.append(FmuVariable(f"{name}.mass", "parameter", "fixed", "kg", f"mass of body {name}",
-                             start=body.mass, initial="exact", min=0.0))
+                             start=body.mass, initial="exact", min=min(MASS_RANGE[0], body.mass),
+                             max=max(MASS_RANGE[1], body.mass)))
     for name, xyz in model.points.items():
         for axis, value in zip("xyz", xyz):
             p.append(FmuVariable(f"hardpoints.{name}.{axis}", "parameter", "fixed", "m",
-                                 f"hardpoint {name}, {axis.upper()} in the chassis frame at design",
-                                 start=value, initial="exact"))
+                                 f"hardpoint {name}, {axis.upper()} in the chassis frame at design "
+                                 f"(limits: design +- {HARDPOINT_SHIFT:g} m)",
+                                 start=value, initial="exact", min=value - HARDPOINT_SHIFT,
+                                 max=value + HARDPOINT_SHIFT))
     return p
+
+
+def _distance(a, b):
+    return sum((x - y) ** 2 for x, y in zip(a, b)) ** 0.5
 
 
 def outputs(model):

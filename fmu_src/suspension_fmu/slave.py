@@ -2,11 +2,17 @@
 
 The generated script inside each FMU subclasses `SuspensionSlave` and sets `core` to the FMU's
 own vendored copy of the `suspension` package, so two FMUs in one process never share modules.
-No callback raises: bad inputs, parameters and steps are logged with fmi2Error status (the
-FMU's native shim turns that into the fmi2Error return code) and leave the instance usable.
+
+No callback raises. A Python exception that reaches pythonfmu's C++ comes back as fmi2Fatal,
+and a second one in the same instance crashes the host (pythonfmu 0.7.0 releases its objects
+twice). So every callback catches its own errors: a refused call is logged with status
+fmi2Error (the FMU's native shim turns that into the fmi2Error return code) and changes
+nothing. The shim checks the calling sequence (the FMI 2.0 state table), value references and
+types before a call gets here; this module checks values, times and states.
 """
 
 import dataclasses
+import functools
 import json
 import math
 from pathlib import Path
@@ -19,12 +25,32 @@ from . import interface
 MODEL_FILE = "model.toml"
 TABLES_FILE = "tables.npz"
 VARIANT_FILE = "variant.json"
+STATE_FORMAT = 1  # version of the JSON the FMU state serializes to
+
+
+class Refused(Exception):
+    """A call refused for a bad value: the text names the thing, the value and the limit."""
+
+
+def never_raises(function):
+    """Callbacks end here: a refusal is logged as fmi2Error, so is any bug (with its type)."""
+    @functools.wraps(function)
+    def call(self, *args):
+        try:
+            return function(self, *args)
+        except Refused as exc:
+            self._error(str(exc))
+        except Exception as exc:  # noqa: BLE001 - pythonfmu must never see an exception
+            self._error(f"{function.__name__}: internal error {type(exc).__name__}: {exc}")
+        return self._refused_result(function.__name__, args)
+    return call
 
 
 class SuspensionSlave(Fmi2Slave):
     """One suspension corner as an FMI 2.0 co-simulation slave."""
 
     core = None  # the vendored `suspension` package, set by the generated script
+    _spec = None  # the variables, kept on the class for `_fmu_state_from_bytes`
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -37,79 +63,163 @@ class SuspensionSlave(Fmi2Slave):
             self.base_model = core.model.mirror(self.base_model, name=variant["name"])
         self.tables_file = folder / TABLES_FILE
         self.spec = interface.variables(self.base_model, core.corner.INPUTS)
+        type(self)._spec = self.spec
         self.names = [v.name for v in self.spec]
         self.index = {name: i for i, name in enumerate(self.names)}
         self.values = [v.start if v.start is not None else 0.0 for v in self.spec]
         self.outputs = [i for i, v in enumerate(self.spec) if v.causality == "output"]
         self.output_names = [self.names[i] for i in self.outputs]
+        self.fixed = [i for i, v in enumerate(self.spec) if v.variability == "fixed"]
+        self.s_max = self.base_model.travel[1]  # the tables' reach, known before they are built
         self.corner = None
+        self.built_with = None  # fixed-parameter values the corner was built with
         self.fresh = False  # output values match the corner's state and inputs
-        self.start_time = 0.0
-        self.failed = None  # text of the error that leaves the instance unable to step
+        self.start_time, self.stop_time = 0.0, None
+        self.failed = None  # text of the error that left the instance unable to step
         for vr, var in enumerate(self.spec):
             self.register_variable(Real(
                 var.name, causality=Fmi2Causality[var.causality],
                 variability=Fmi2Variability[var.variability],
                 initial=Fmi2Initial[var.initial] if var.initial else None,
                 description=var.description, start=var.start,
-                getter=lambda vr=vr: self.values[vr], setter=lambda x, vr=vr: self._set(vr, x)))
+                # values are set through set_real only (all or nothing)
+                getter=lambda vr=vr: self.values[vr], setter=lambda _value: None))
 
     # -- errors -----------------------------------------------------------------------------
 
     def _error(self, text):
         self.log(text, Fmi2Status.error)
 
-    # -- setting values ---------------------------------------------------------------------
+    def _refused_result(self, name, args):
+        """What a refused callback returns: what pythonfmu's C++ can convert without error."""
+        if name.startswith("get_"):
+            n = len(args[0]) if args else 0
+            return {"get_real": [0.0] * n, "get_integer": [0] * n, "get_boolean": [False] * n,
+                    "get_string": [""] * n}[name]
+        if name == "do_step":
+            return False
+        if name == "_get_fmu_state":
+            return {"error": "the FMU state could not be taken"}
+        return None
 
-    def set_real(self, vrs, values):
-        for vr, value in zip(vrs, values):
-            self._set(vr, value)
+    # -- values -------------------------------------------------------------------------------
 
-    def _set(self, vr, value):
-        var = self.spec[vr]
+    def _variable(self, vr, function):
+        if not (isinstance(vr, int) and 0 <= vr < len(self.spec)):
+            raise Refused(f"{function}: value reference {vr} does not exist (Real variables: "
+                          f"0..{len(self.spec) - 1})")
+        return self.spec[vr]
+
+    def _checked(self, var, value, function):
+        """`value` as a float within the variable's range, else Refused naming all three."""
         try:
             value = float(value)
         except (TypeError, ValueError):
-            return self._error(f"{var.name} = {value!r}: not a number")
+            raise Refused(f"{function}: {var.name} = {value!r}: not a number") from None
         if not math.isfinite(value):
-            return self._error(f"{var.name} = {value}: must be a finite number")
+            raise Refused(f"{function}: {var.name} = {value}: must be a finite number")
         if var.min is not None and value < var.min:
-            return self._error(f"{var.name} = {value:.6g} {var.unit}: below its minimum {var.min:.6g} {var.unit}")
+            raise Refused(f"{function}: {var.name} = {value:.6g} {var.unit}: below its minimum "
+                          f"{var.min:.6g} {var.unit}")
         if var.max is not None and value > var.max:
-            return self._error(f"{var.name} = {value:.6g} {var.unit}: above its maximum {var.max:.6g} {var.unit}")
-        if var.causality == "input":
+            raise Refused(f"{function}: {var.name} = {value:.6g} {var.unit}: above its maximum "
+                          f"{var.max:.6g} {var.unit}")
+        return value
+
+    @never_raises
+    def set_real(self, vrs, values):
+        """All or nothing: every value is checked, then the couplings on the result."""
+        new = list(self.values)
+        inputs, tunables = {}, False
+        for vr, value in zip(vrs, values):
+            var = self._variable(vr, "fmi2SetReal")
+            if var.causality == "output":
+                raise Refused(f"fmi2SetReal: {var.name} is an output and cannot be set")
+            value = self._checked(var, value, "fmi2SetReal")
+            if var.causality == "input":
+                inputs[interface.INPUTS[var.name]] = value
+            elif var.variability == "fixed" and self.corner is not None:
+                raise Refused(f"fmi2SetReal: {var.name} = {value:.6g} {var.unit} refused: a fixed "
+                              "parameter is set before initialization (or after fmi2Reset) only")
+            else:
+                tunables = True
+            new[vr] = value
+        try:
             if self.corner is not None:
-                try:
-                    self.corner.set_input(interface.INPUTS[var.name], value)
-                except self.core.corner.InputError as exc:
-                    return self._error(f"{var.name}: {exc}")
-            self.values[vr] = value
-            self.fresh = False
-        elif var.causality == "parameter":
-            if var.variability == "fixed" and self.corner is not None:
-                return self._error(f"{var.name} = {value:.6g} {var.unit} refused: a fixed parameter "
-                                   "is set before initialization (or after fmi2Reset) only")
-            old = self.values[vr]
-            self.values[vr] = value
-            if self.corner is not None:
-                try:
-                    self._apply_tunable()
-                except (ValueError, self.core.model.ModelError) as exc:
-                    self.values[vr] = old
-                    return self._error(f"{var.name} = {value:.6g} {var.unit}: {exc}")
-        else:
-            self._error(f"{var.name} is an output and cannot be set")
+                model = self._model(new)[0] if tunables else None
+                if inputs:
+                    self.corner.set_inputs(inputs)  # all or none; judges the road's reach
+                if model is not None:
+                    self.corner.set_force_laws(model)
+            else:
+                self.core.corner.check_road(self._value(new, "road.z"), self._value(new, "chassis.heave.z"),
+                                            self.s_max)
+        except (ValueError, self.core.model.ModelError) as exc:
+            names = ", ".join(f"{self.names[vr]} = {float(v):.6g}" for vr, v in zip(vrs, values))
+            raise Refused(f"fmi2SetReal({names}): {exc}") from None
+        self.values = new
+        self.fresh = False
+
+    @never_raises
+    def get_real(self, vrs):
+        for vr in vrs:
+            self._variable(vr, "fmi2GetReal")
+        if not self.fresh and self.corner is not None:
+            self._refresh()
+        values = self.values
+        result = [values[vr] for vr in vrs]
+        for vr, value in zip(vrs, result):
+            if not math.isfinite(value):  # never an fmi2OK non-finite output
+                raise Refused(f"fmi2GetReal: {self.names[vr]} = {value} is not finite: the model "
+                              "left its valid range")
+        return result
+
+    def _refresh(self):
+        out = self.corner.output_values()
+        values = self.values
+        for vr0, vr1, k0, k1 in self.runs:
+            values[vr0:vr1] = out[k0:k1]
+        self.fresh = True
+
+    # The FMU has Real variables only (the shim refuses these calls before they get here).
+    @never_raises
+    def get_integer(self, vrs):
+        raise Refused(f"fmi2GetInteger: this FMU has no Integer variables (value references {list(vrs)})")
+
+    @never_raises
+    def get_boolean(self, vrs):
+        raise Refused(f"fmi2GetBoolean: this FMU has no Boolean variables (value references {list(vrs)})")
+
+    @never_raises
+    def get_string(self, vrs):
+        raise Refused(f"fmi2GetString: this FMU has no String variables (value references {list(vrs)})")
+
+    @never_raises
+    def set_integer(self, vrs, values):
+        raise Refused(f"fmi2SetInteger: this FMU has no Integer variables (value references {list(vrs)})")
+
+    @never_raises
+    def set_boolean(self, vrs, values):
+        raise Refused(f"fmi2SetBoolean: this FMU has no Boolean variables (value references {list(vrs)})")
+
+    @never_raises
+    def set_string(self, vrs, values):
+        raise Refused(f"fmi2SetString: this FMU has no String variables (value references {list(vrs)})")
 
     # -- building the corner ----------------------------------------------------------------
 
-    def _model(self):
+    def _value(self, values, name):
+        return values[self.index[name]]
+
+    def _model(self, values):
         """The model data with the parameter values applied (dataclass replace: data is frozen)."""
-        core, base, v = self.core, self.base_model, self._named
+        core, base = self.core, self.base_model
+        v = functools.partial(self._value, values)
         points = {p: tuple(v(f"hardpoints.{p}.{c}") for c in "xyz") for p in base.points}
         bodies = {name: dataclasses.replace(body, mass=v(f"{name}.mass"))
                   for name, body in base.bodies.items()}
         model = base.replace(points=points, bodies=bodies, gravity=v("gravity"),
-                             springs=self._springs(base), dampers=self._dampers(base),
+                             springs=self._springs(base, v), dampers=self._dampers(base, v),
                              tyre=dataclasses.replace(base.tyre, stiffness=v("tyre.stiffness"),
                                                       damping=v("tyre.damping")))
         rebuild = points != base.points or bodies != base.bodies
@@ -117,103 +227,48 @@ class SuspensionSlave(Fmi2Slave):
             core.mechanism.check_mechanism(model)
         return model, rebuild
 
-    def _named(self, name):
-        return self.values[self.index[name]]
-
-    def _springs(self, base):
+    @staticmethod
+    def _springs(base, v):
         out = {}
         for name, spring in base.springs.items():
-            changes = {"free_length": self._named(f"{name}.free_length")}
+            changes = {"free_length": v(f"{name}.free_length")}
             if spring.stiffness is not None:
-                changes["stiffness"] = self._named(f"{name}.stiffness")
+                changes["stiffness"] = v(f"{name}.stiffness")
             else:
-                changes["table_scale"] = self._named(f"{name}.table_scale")
+                changes["table_scale"] = v(f"{name}.table_scale")
             out[name] = dataclasses.replace(spring, **changes)
         return out
 
-    def _dampers(self, base):
+    @staticmethod
+    def _dampers(base, v):
         out = {}
         for name, damper in base.dampers.items():
-            changes = {side: self._named(f"{name}.{side}") for side in ("bump", "rebound")
+            changes = {side: v(f"{name}.{side}") for side in ("bump", "rebound")
                        if not isinstance(getattr(damper, side), tuple)}
             out[name] = dataclasses.replace(damper, **changes)
         return out
 
-    def _build(self):
+    def _build(self, values, equilibrium=True):
+        """A corner for `values` at the start time; raises ValueError/ModelError if they break it."""
         core = self.core
-        model, rebuild = self._model()
+        model, rebuild = self._model(values)
         if rebuild:
             self.log("geometry or masses changed: solving the kinematic tables (one to two seconds)")
             tables = core.tables.Tables.build(model)
         else:
             tables = core.tables.Tables(core.mechanism.Mechanism(model), core.tables.Nodes.load(self.tables_file))
-        corner = core.corner.Corner(model, tables=tables, max_step=self._named("solver.max_step"))
-        for name, key in interface.INPUTS.items():
-            corner.set_input(key, self._named(name))
-        corner.set_state(t=self.start_time, travel=self._named("initial.travel"), rate=0.0)
-        if self._named("initial.equilibrium") >= 0.5:
+        corner = core.corner.Corner(model, tables=tables, max_step=self._value(values, "solver.max_step"))
+        corner.set_inputs({key: self._value(values, name) for name, key in interface.INPUTS.items()})
+        corner.set_state(t=self.start_time, travel=self._value(values, "initial.travel"), rate=0.0)
+        if equilibrium and self._value(values, "initial.equilibrium") >= 0.5:
             corner.set_state(travel=corner.equilibrium())
         return corner
 
-    def _apply_tunable(self):
-        """Tunable parameters change force laws only: swap them in without touching the state."""
-        model, _ = self._model()
-        self.corner.set_force_laws(model)
-        self.fresh = False
-
-    # -- FMI calls --------------------------------------------------------------------------
-
-    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
-        self.start_time = float(start_time)
-
-    def exit_initialization_mode(self):
-        try:
-            self._install(self._build())
-            self.failed = None
-        except (ValueError, self.core.model.ModelError) as exc:
-            self.failed = str(exc)
-            self._error(f"initialization failed: {exc}")
-
-    def do_step(self, current_time, step_size):
-        if self.corner is None:
-            self._error(f"cannot step: {self.failed or 'the FMU is not initialized'}")
-            return False
-        corner = self.corner
-        if abs(current_time - corner.t) > 1e-9 * max(1.0, abs(corner.t)):
-            self._error(f"fmi2DoStep at t = {current_time!r} s, but the FMU is at t = {corner.t!r} s "
-                        "(restore a state to step from another time)")
-            return False
-        if not (step_size > 0.0 and math.isfinite(step_size)):
-            self._error(f"communication step {step_size!r} s: must be positive and finite")
-            return False
-        try:
-            corner.advance(corner.t + step_size)
-        except self.core.corner.InputError as exc:
-            self._error(f"step from t = {current_time:.6g} s by {step_size:.6g} s refused: {exc}")
-            return False
-        self.fresh = False
-        return True
-
-    def get_real(self, vrs):
-        if not self.fresh and self.corner is not None:
-            self._refresh()
-        values = self.values
-        return [values[vr] for vr in vrs]
-
-    def _refresh(self):
-        try:
-            out = self.corner.output_values()
-        except self.core.corner.InputError as exc:
-            self._error(f"outputs not available: {exc}")
-            return
-        values = self.values
-        for vr0, vr1, k0, k1 in self.runs:
-            values[vr0:vr1] = out[k0:k1]
-        self.fresh = True
-
-    def _install(self, corner):
+    def _install(self, corner, values):
         self.corner = corner
+        self.built_with = [values[i] for i in self.fixed]
         self.runs = self._runs()
+        self.fresh = False
 
     def _runs(self):
         """Output value references and the core's output positions as contiguous runs
@@ -228,28 +283,173 @@ class SuspensionSlave(Fmi2Slave):
                 runs.append((vr, vr + 1, k, k + 1))
         return runs
 
+    # -- FMI calls --------------------------------------------------------------------------
+
+    @never_raises
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        if not math.isfinite(start_time):
+            raise Refused(f"fmi2SetupExperiment: startTime = {start_time}: must be a finite number")
+        if stop_time is not None and not (math.isfinite(stop_time) and stop_time >= start_time):
+            raise Refused(f"fmi2SetupExperiment: stopTime = {stop_time}: must be finite and not "
+                          f"before startTime = {start_time!r} s")
+        if tolerance is not None and not (math.isfinite(tolerance) and tolerance > 0.0):
+            raise Refused(f"fmi2SetupExperiment: tolerance = {tolerance}: must be positive and finite")
+        self.start_time, self.stop_time = float(start_time), stop_time
+
+    @never_raises
+    def enter_initialization_mode(self):
+        pass
+
+    @never_raises
+    def exit_initialization_mode(self):
+        try:
+            corner = self._build(self.values)
+        except (ValueError, self.core.model.ModelError) as exc:
+            self.failed = str(exc)
+            raise Refused(f"fmi2ExitInitializationMode: initialization failed: {exc}") from None
+        self._install(corner, self.values)
+        self.failed = None
+
+    @never_raises
+    def terminate(self):
+        pass
+
+    @never_raises
+    def do_step(self, current_time, step_size):
+        corner = self.corner
+        if corner is None:
+            raise Refused(f"fmi2DoStep: cannot step: {self.failed or 'the FMU is not initialized'}")
+        if not (math.isfinite(current_time) and math.isfinite(step_size)):
+            raise Refused(f"fmi2DoStep at t = {current_time!r} s by {step_size!r} s: time and step "
+                          "must be finite numbers")
+        if abs(current_time - corner.t) > 1e-9 * max(1.0, abs(corner.t)):
+            raise Refused(f"fmi2DoStep at t = {current_time!r} s, but the FMU is at t = {corner.t!r} s "
+                          "(restore a state to step from another time)")
+        if not step_size > 0.0:
+            raise Refused(f"fmi2DoStep: communication step {step_size!r} s: must be positive and finite")
+        end = corner.t + step_size
+        if self.stop_time is not None and end > self.stop_time * (1 + 1e-12) + 1e-12:
+            raise Refused(f"fmi2DoStep: a step to t = {end!r} s goes past the stop time "
+                          f"{self.stop_time!r} s given to fmi2SetupExperiment")
+        try:
+            corner.advance(end)
+        except self.core.corner.InputError as exc:
+            raise Refused(f"fmi2DoStep: step from t = {current_time:.6g} s by {step_size:.6g} s "
+                          f"refused: {exc}") from None
+        self.fresh = False
+        return True
+
     # -- FMU state: the whole state, so that restore and replay is bit-identical --------------
+    #
+    # Every variable's value (inputs, tunable and fixed parameters), the experiment's times,
+    # the corner's time, travel, rate and held inputs, and the road reference it was built
+    # with. The FMI calling-sequence state (Instantiated, StepComplete, ...) is kept by the
+    # shim beside it.
 
+    @never_raises
     def _get_fmu_state(self):
-        return {"values": list(self.values), "start_time": self.start_time, "failed": self.failed,
-                "corner": None if self.corner is None else list(self.corner.snapshot())}
+        corner = self.corner
+        return {"format": STATE_FORMAT, "values": list(self.values), "start_time": self.start_time,
+                "stop_time": self.stop_time, "failed": self.failed,
+                "corner": None if corner is None else list(corner.snapshot()),
+                "ground_z": None if corner is None else corner.ground_z}
 
+    @never_raises
     def _set_fmu_state(self, state):
-        self.values = list(state["values"])
-        self.start_time = state["start_time"]
+        problem = self.state_problem(self.spec, self.core, state)
+        if problem:
+            raise Refused(f"fmi2SetFMUstate: {problem}")
+        values = [float(v) for v in state["values"]]
+        corner = None
+        if state["corner"] is not None:
+            fixed = [values[i] for i in self.fixed]
+            if self.corner is not None and fixed == self.built_with:
+                corner = self.corner
+                model = self._model(values)[0]
+            else:  # another geometry, or a reset instance: build, but never re-solve the start
+                try:
+                    corner = self._build(values, equilibrium=False)
+                except (ValueError, self.core.model.ModelError) as exc:
+                    raise Refused(f"fmi2SetFMUstate: the state's parameters do not make a corner: {exc}") from None
+                model = None
+            saved = corner.snapshot(), corner.ground_z
+            try:
+                if model is not None:
+                    corner.set_force_laws(model)
+                corner.restore(tuple(float(v) for v in state["corner"]))
+                corner.ground_z = float(state["ground_z"])
+            except (ValueError, self.core.model.ModelError) as exc:
+                corner.restore(saved[0])
+                corner.ground_z = saved[1]
+                raise Refused(f"fmi2SetFMUstate: {exc}") from None
+        self.values = values
+        self.start_time, self.stop_time = float(state["start_time"]), state["stop_time"]
         self.failed = state["failed"]
-        if state["corner"] is None:
+        if corner is None:
             self.corner = None
-        else:
-            if self.corner is None:
-                self._install(self._build())
-            self.corner.restore(tuple(state["corner"]))
+        elif corner is not self.corner:
+            self._install(corner, values)
         self.fresh = False
 
     @staticmethod
-    def _fmu_state_to_bytes(state):
-        return json.dumps(state).encode("utf-8")
+    def state_problem(spec, core, state):
+        """What is wrong with a (deserialized) FMU state, naming the field; '' if nothing."""
+        if not isinstance(state, dict):
+            return f"the state is a {type(state).__name__}, not a JSON object"
+        if "error" in state:
+            return str(state["error"])
+        if state.get("format") != STATE_FORMAT:
+            return f"format = {state.get('format')!r}: this FMU reads state format {STATE_FORMAT}"
+        missing = {"values", "start_time", "stop_time", "failed", "corner", "ground_z"} - set(state)
+        if missing:
+            return f"fields missing: {sorted(missing)}"
+        values = state["values"]
+        if not (isinstance(values, list) and len(values) == len(spec)):
+            return f"values: a list of {len(spec)} numbers expected"
+        for i, (var, value) in enumerate(zip(spec, values)):
+            what = f"values[{i}] ({var.name}) = {value!r}"
+            if not _is_number(value) or not math.isfinite(value):
+                return f"{what}: must be a finite number"
+            if var.causality != "output" and ((var.min is not None and value < var.min) or
+                                              (var.max is not None and value > var.max)):
+                return f"{what} {var.unit}: outside [{var.min}, {var.max}]"
+        for key in ("start_time",) + (("stop_time",) if state["stop_time"] is not None else ()):
+            if not (_is_number(state[key]) and math.isfinite(state[key])):
+                return f"{key} = {state[key]!r}: must be a finite number"
+        if state["failed"] is not None and not isinstance(state["failed"], str):
+            return f"failed = {state['failed']!r}: must be null or a text"
+        snap = state["corner"]
+        if snap is not None:
+            n = 3 + len(core.corner.INPUTS)
+            if not (isinstance(snap, list) and len(snap) == n):
+                return f"corner: a list of {n} numbers expected (time, travel, rate, inputs)"
+            for k, value in enumerate(snap):
+                if not (_is_number(value) and math.isfinite(value)):
+                    return f"corner[{k}] = {value!r}: must be a finite number"
+            if not (_is_number(state["ground_z"]) and math.isfinite(state["ground_z"])):
+                return f"ground_z = {state['ground_z']!r}: must be a finite number"
+        return ""
 
     @staticmethod
-    def _fmu_state_from_bytes(data):
-        return json.loads(data.decode("utf-8"))
+    def _fmu_state_to_bytes(state):
+        try:
+            return json.dumps(state, allow_nan=False).encode("utf-8")
+        except Exception as exc:  # noqa: BLE001 - a state that cannot be written reads back as an error
+            return json.dumps({"error": f"the FMU state could not be serialized: {exc}"}).encode("utf-8")
+
+    @classmethod
+    def _fmu_state_from_bytes(cls, data):
+        """The state, or {"error": text}: the shim refuses the deserialization with that text."""
+        try:
+            state = json.loads(bytes(data).decode("utf-8"))
+        except Exception as exc:  # noqa: BLE001 - never raise into pythonfmu
+            return {"error": f"the serialized FMU state is not UTF-8 JSON: {type(exc).__name__}: {exc}"}
+        try:
+            problem = cls.state_problem(cls._spec, cls.core, state) if cls._spec else ""
+        except Exception as exc:  # noqa: BLE001
+            problem = f"the serialized FMU state cannot be read: {type(exc).__name__}: {exc}"
+        return {"error": problem} if problem else state
+
+
+def _is_number(value):
+    return isinstance(value, (int, float)) and not isinstance(value, bool)

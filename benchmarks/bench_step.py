@@ -82,7 +82,8 @@ def build_empty(folder):
     unpacked = folder / "empty"
     with zipfile.ZipFile(raw) as z:
         z.extractall(unpacked)
-    native.install_shim(unpacked, "empty")
+    native.install_shim(unpacked, "empty", guid=fmpy.read_model_description(str(unpacked)).guid,
+                        real_variables=1)
     fmu = folder / "empty.fmu"
     shutil.make_archive(str(fmu.with_suffix("")), "zip", unpacked)
     fmu.with_suffix(".zip").rename(fmu)

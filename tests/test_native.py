@@ -87,6 +87,12 @@ class Fmu:
         self.guid = read_model_description(str(directory)).guid
 
 
+def shim_interface(directory: Path) -> dict:
+    """install_shim's guid and real_variables of a pythonfmu FMU (only Real variables here)."""
+    md = read_model_description(str(directory))
+    return {"guid": md.guid, "real_variables": len(md.modelVariables)}
+
+
 def build_fmu(workdir: Path, key: str) -> Fmu:
     """Build one throwaway slave with pythonfmu, unzip it, install the shim."""
     name, module, expression = SLAVES[key]
@@ -103,7 +109,7 @@ def build_fmu(workdir: Path, key: str) -> Fmu:
     directory = workdir / name
     with zipfile.ZipFile(fmu_file) as archive:
         archive.extractall(directory)
-    install_shim(directory, name)
+    install_shim(directory, name, **shim_interface(directory))
     return Fmu(directory, name)
 
 
@@ -162,7 +168,7 @@ def test_install_shim_is_reproducible(work, tmp_path):
     fmu = work["fmus"]["A"]
     copy = tmp_path / "copy"
     shutil.copytree(fmu.dir, copy)
-    install_shim(copy, fmu.id)  # again, on an already shimmed folder
+    install_shim(copy, fmu.id, **shim_interface(copy))  # again, on an already shimmed folder
     linux64 = "binaries/linux64"
     assert (copy / linux64 / f"{fmu.id}.so").read_bytes() == \
         (fmu.dir / linux64 / f"{fmu.id}.so").read_bytes()
@@ -175,7 +181,7 @@ def test_install_shim_without_compiler(work, tmp_path, monkeypatch):
     shutil.copytree(work["fmus"]["A"].dir, copy)
     monkeypatch.setenv("CC", "no-such-compiler-h1")
     with pytest.raises(RuntimeError, match="C compiler 'no-such-compiler-h1' not found"):
-        install_shim(copy, work["fmus"]["A"].id)
+        install_shim(copy, work["fmus"]["A"].id, **shim_interface(copy))
 
 
 def test_install_shim_without_libpython(work, tmp_path, monkeypatch):
@@ -186,7 +192,7 @@ def test_install_shim_without_libpython(work, tmp_path, monkeypatch):
     monkeypatch.setattr(native.sysconfig, "get_config_var", lambda name: None)
     monkeypatch.setattr(native.sys, "base_prefix", str(tmp_path / "nowhere"))
     with pytest.raises(RuntimeError, match="no shared libpython"):
-        install_shim(copy, work["fmus"]["A"].id)
+        install_shim(copy, work["fmus"]["A"].id, **shim_interface(copy))
 
 
 @pytest.mark.parametrize("keep_loaded", [False, True], ids=["dlclose", "no-dlclose"])
@@ -427,7 +433,7 @@ def thin_fmu(work):
     directory = work["dir"] / "NativeTestThin"
     with zipfile.ZipFile(fmu_file) as archive:
         archive.extractall(directory)
-    install_shim(directory, "NativeTestThin")
+    install_shim(directory, "NativeTestThin", **shim_interface(directory))
     return Fmu(directory, "NativeTestThin")
 
 

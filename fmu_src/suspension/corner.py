@@ -17,9 +17,9 @@ does not depend on how a caller splits time. Reactions are linear in the same ba
 import math
 
 import numpy as np
-from scipy.optimize import brentq
 
 from .forces import DamperLaw, SpringLaw, tyre_force
+from .numerics import brentq
 from .tables import Tables
 
 DEFAULT_MAX_STEP = 1e-3  # s, internal Runge-Kutta step (convergence tests check it)

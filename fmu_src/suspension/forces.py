@@ -2,7 +2,7 @@
 
 from bisect import bisect_right
 
-from scipy.interpolate import PchipInterpolator
+from .numerics import Pchip
 
 
 class Curve:
@@ -12,12 +12,11 @@ class Curve:
     """
 
     def __init__(self, x, y):
-        pchip = PchipInterpolator(x, y)
+        pchip = Pchip(x, y)
         self.x = [float(v) for v in x]
         self.coef = [tuple(float(c) for c in pchip.c[:, i]) for i in range(len(x) - 1)]
-        d = pchip.derivative()
         self.y0, self.y1 = float(y[0]), float(y[-1])
-        self.slope0, self.slope1 = float(d(x[0])), float(d(x[-1]))
+        self.slope0, self.slope1 = float(pchip.d[0]), float(pchip.d[-1])  # slopes at the ends
 
     def __call__(self, v):
         x = self.x

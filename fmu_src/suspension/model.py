@@ -3,12 +3,17 @@
 A model is pure data (SI units, chassis frame, design position). `load_model` reads a file and
 checks every rule that can be checked on the data alone; `suspension.mechanism` adds the checks
 that need the equations (assembly at design position, degrees of freedom, reach of the travel).
+
+Reading TOML needs Python 3.11+ (`tomllib`), so a built FMU carries the parsed file as JSON
+(`model_to_json`, read back by `load_model_json`): the same Model on any Python 3.9+.
 """
 
 from dataclasses import dataclass, field, replace
+import datetime
+import json
 from pathlib import Path
 import re
-import tomllib
+from typing import Optional, Union
 
 import numpy as np
 
@@ -50,10 +55,10 @@ class Joint:
     body: str  # reactions are reported as acting ON this body
     other: str
     point: str  # name of a point
-    axis: tuple | None = None  # unit vector, chassis frame
-    other_axis: tuple | None = None
-    other_point: str | None = None
-    length: float | None = None  # link only: None = the design distance of its two points
+    axis: Optional[tuple] = None  # unit vector, chassis frame
+    other_axis: Optional[tuple] = None
+    other_point: Optional[str] = None
+    length: Optional[float] = None  # link only: None = the design distance of its two points
     description: str = ""
 
 
@@ -71,10 +76,10 @@ class Spring:
     other: str
     other_point: str
     free_length: float  # m
-    stiffness: float | None = None  # N/m, linear
-    table: tuple | None = None  # ((deflection m...), (force N...)) compression positive
-    bump_stop: Stop | None = None
-    rebound_stop: Stop | None = None
+    stiffness: Optional[float] = None  # N/m, linear
+    table: Optional[tuple] = None  # ((deflection m...), (force N...)) compression positive
+    bump_stop: Optional[Stop] = None
+    rebound_stop: Optional[Stop] = None
     table_scale: float = 1.0  # multiplies the table's forces (a design-study knob)
 
 
@@ -85,8 +90,8 @@ class Damper:
     point: str
     other: str
     other_point: str
-    bump: float | tuple  # N*s/m, or ((speed m/s...), (force N...)) table, speed >= 0
-    rebound: float | tuple
+    bump: Union[float, tuple]  # N*s/m, or ((speed m/s...), (force N...)) table, speed >= 0
+    rebound: Union[float, tuple]
 
 
 @dataclass(frozen=True)
@@ -162,16 +167,106 @@ def load_model(path, check_equations=True):
     """
     path = Path(path)
     text = path.read_text(encoding="utf-8")
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ModelError(f"{path}: not valid TOML: {exc}") from None
-    model = parse_model(data, str(path), text)
-    if check_equations:
-        from .mechanism import check_mechanism  # the equation-level rules
+    model = parse_model(_parse_toml(text, path), str(path), text)
+    return _check_equations(model) if check_equations else model
 
-        check_mechanism(model)
+
+def _check_equations(model):
+    from .mechanism import check_mechanism  # the equation-level rules
+
+    check_mechanism(model)
     return model
+
+
+def _parse_toml(text, path):
+    try:
+        import tomllib as toml  # Python 3.11+: the build; a built FMU reads JSON instead
+    except ImportError:
+        try:
+            import tomli as toml  # the same reader, installable on Python 3.9 and 3.10
+        except ImportError:
+            raise ModuleNotFoundError(f"{path}: reading a TOML model file needs Python 3.11+ "
+                                      "(tomllib) or the tomli package; load_model_json reads "
+                                      "the JSON form (model_to_json) with neither") from None
+    try:
+        return toml.loads(text)
+    except toml.TOMLDecodeError as exc:
+        raise ModelError(f"{path}: not valid TOML: {exc}") from None
+
+
+JSON_FORMAT = "suspension-model"  # the "format" of a model_to_json document
+JSON_VERSION = 1
+
+
+def model_to_json(path, source_file=None):
+    """A model file as JSON text for `load_model_json`: its parsed TOML document, its text and
+    its name (`source_file`, by default `path` as given, as `load_model` names it in errors).
+
+    Only the TOML syntax is checked here (ModelError as `load_model`'s); the model's rules are
+    checked when the JSON is loaded, with the same messages. Floats round-trip exactly; TOML
+    dates and times are tagged (`{"$datetime": iso}`), so any TOML document comes back equal.
+    """
+    path = Path(path)
+    text = path.read_text(encoding="utf-8")
+    data = _parse_toml(text, path)
+    document = {"format": JSON_FORMAT, "version": JSON_VERSION,
+                "source_file": str(path) if source_file is None else str(source_file),
+                "text": text, "data": _to_json(data)}
+    return json.dumps(document, indent=1) + "\n"
+
+
+def load_model_json(path, check_equations=True):
+    """Read a model written by `model_to_json`: the Model `load_model` gives for the TOML file,
+    checked by the same rules, with the same messages naming the original file. Needs no TOML
+    reader: this is how an FMU reads its model at run time (there with `check_equations=False`).
+    """
+    path = Path(path)
+    try:
+        document = json.loads(path.read_text(encoding="utf-8"))
+    except ValueError as exc:  # also a file that is not UTF-8
+        raise ModelError(f"{path}: not valid JSON: {exc}") from None
+    if not (isinstance(document, dict) and document.get("format") == JSON_FORMAT
+            and document.get("version") == JSON_VERSION
+            and isinstance(document.get("source_file"), str)
+            and isinstance(document.get("text"), str) and isinstance(document.get("data"), dict)):
+        raise ModelError(f"{path}: not a model JSON document (format {JSON_FORMAT!r}, version "
+                         f"{JSON_VERSION}, with source_file, text and data, as model_to_json writes)")
+    model = parse_model(_from_json(document["data"]), document["source_file"], document["text"])
+    return _check_equations(model) if check_equations else model
+
+
+# JSON has no dates or times: they become one-key objects. A TOML table that itself has one
+# key of these names is wrapped in {"$table": ...}, so that no document is misread.
+_TIME_TAGS = {"$datetime": datetime.datetime, "$date": datetime.date, "$time": datetime.time}
+_TABLE_TAG = "$table"
+
+
+def _to_json(value):
+    if isinstance(value, dict):
+        out = {key: _to_json(v) for key, v in value.items()}
+        if len(out) == 1 and next(iter(out)) in (_TABLE_TAG, *_TIME_TAGS):
+            out = {_TABLE_TAG: out}
+        return out
+    if isinstance(value, list):
+        return [_to_json(v) for v in value]
+    for tag, kind in _TIME_TAGS.items():  # datetime first: it is also a date
+        if isinstance(value, kind):
+            return {tag: value.isoformat()}
+    return value
+
+
+def _from_json(value):
+    if isinstance(value, dict):
+        if len(value) == 1:
+            (key, inner), = value.items()
+            if key == _TABLE_TAG:
+                return {k: _from_json(v) for k, v in inner.items()}
+            if key in _TIME_TAGS:
+                return _TIME_TAGS[key].fromisoformat(inner)
+        return {key: _from_json(v) for key, v in value.items()}
+    if isinstance(value, list):
+        return [_from_json(v) for v in value]
+    return value
 
 
 def parse_model(data, path="<model>", text=""):

@@ -8,9 +8,9 @@ rows (dozens of outputs x basis terms) are evaluated with numpy only when output
 """
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from .mechanism import Mechanism
+from .numerics import CubicSpline
 
 DEFAULT_SPACING = 1e-3  # m between nodes: spline error below 1e-10 m on positions (tests check it)
 
@@ -100,7 +100,7 @@ class Spline:
     """Piecewise cubic in travel over a uniform grid, evaluated at one point at a time."""
 
     def __init__(self, s, values):
-        spline = CubicSpline(s, values, axis=0)
+        spline = CubicSpline(s, values)  # not-a-knot, as scipy's
         self.c = spline.c  # (4, intervals, ...) highest power first
         self.s0, self.h = float(s[0]), float(s[1] - s[0])
         self.last = len(s) - 2

@@ -115,14 +115,15 @@ def build_fmu(model_path, dist, progress=print, mirrored=False):
             z.extractall(unpacked)
         xml = (unpacked / "modelDescription.xml").read_bytes()
         variables = interface.variables(model, INPUTS)
+        guid = model_description.guid_for(digest.encode())
         completed = model_description.complete(
             xml, variables, model_name=model.name, description=model.description,
-            guid=model_description.guid_for(digest.encode()), default_experiment=DEFAULT_EXPERIMENT,
+            guid=guid, default_experiment=DEFAULT_EXPERIMENT,
             generation_tool=f"suspension-fmu build_fmu.py (pythonfmu {pythonfmu.__version__})",
             version=importlib.metadata.version("suspension-fmu"), capabilities=CAPABILITIES)
         (unpacked / "modelDescription.xml").write_bytes(completed)
         progress(f"{model.name}: compiling the native shim")
-        native.install_shim(unpacked, model.name)
+        native.install_shim(unpacked, model.name, guid=guid, real_variables=len(variables))
         target = dist / f"{model.name}.fmu"
         packaging.write_reproducible_zip(unpacked, target)
     progress(f"{model.name}: wrote {target}")

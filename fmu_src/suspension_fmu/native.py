@@ -2,16 +2,20 @@
 
 pythonfmu's ``binaries/linux64/<modelIdentifier>.so`` only works inside a Python process: it
 leaves the Python C-API undefined, sees no virtual environment, aborts the process at exit and
-never returns fmi2Error for a Python error. :func:`install_shim` compiles the small C library in
-``native/fmi2_shim.c`` and puts it in front of that binary:
+never returns fmi2Error for a Python error, and it crashes the process on a second Python exception
+or a bad argument. :func:`install_shim` compiles the small C library in ``native/`` (fmi2_shim.c:
+loading; fmi2_calls.c: the FMI state table and argument checks) and puts it in front of that binary:
 
 ``binaries/linux64/<id>.so``
-    the shim: exports the FMI 2.0 co-simulation API and forwards every call;
+    the shim: exports the FMI 2.0 co-simulation API, checks every call and forwards it;
 ``binaries/linux64/<id>_pythonfmu.so``
     pythonfmu's binary, renamed, unchanged;
 ``resources/python_env.txt``
     what the shim needs to run the FMU in a non-Python host: the libpython of the interpreter
-    that built the FMU and the ``sys.path`` of its environment (see :func:`python_environment`).
+    that built the FMU and the ``sys.path`` of its environment (see :func:`python_environment`);
+``resources/fmu_interface.txt``
+    what the shim checks calls against: the GUID (fmi2Instantiate, serialized states) and the
+    number of Real variables (value references), see :func:`fmu_interface`.
 
 ``binaries/win64`` is left untouched. The FMU keeps depending on the Python installation and
 virtual environment that built it (as every pythonfmu FMU does); ``python_env.txt`` records where
@@ -29,6 +33,16 @@ The file format of ``python_env.txt`` (UTF-8, one ``key=value`` per line, ``#`` 
 ``path``           repeated: ``sys.path`` entries of the interpreter, in order
 ``site``           repeated: site-packages directories (``.pth`` files are processed)
 =================  ========================================================================
+
+``fmu_interface.txt`` has the same syntax:
+
+====================  =====================================================================
+``format``            ``1``
+``guid``              the FMU's GUID, as in modelDescription.xml (no blanks)
+``model_identifier``  the co-simulation model identifier
+``real_variables``    N: the value references are 0..N-1, all Real (the FMU has no Integer,
+                      Boolean or String variables)
+====================  =====================================================================
 """
 
 from __future__ import annotations
@@ -41,14 +55,17 @@ import subprocess
 import sys
 import sysconfig
 import tempfile
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 NATIVE_DIR = Path(__file__).with_name("native")
 """Folder of the shim's C sources (shipped as package data)."""
 
-SHIM_SOURCES = ("fmi2_shim.c",)
-SHIM_HEADERS = ("fmi2_abi.h",)
+SHIM_SOURCES = ("fmi2_shim.c", "fmi2_calls.c")
+SHIM_HEADERS = ("fmi2_abi.h", "shim.h")
 ENV_FILE_NAME = "python_env.txt"
+INTERFACE_FILE_NAME = "fmu_interface.txt"
+GUID_MAX = 255  # bytes; the shim's limit (fmi2_shim.c, shim.h)
 REAL_BINARY_SUFFIX = "_pythonfmu"
 
 # Fixed flags: the same sources and compiler give the same bytes. The sources are compiled
@@ -163,6 +180,57 @@ def python_environment(model_identifier: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def fmu_interface(model_identifier: str, guid: str, real_variables: int) -> str:
+    """Return the text of ``resources/fmu_interface.txt``.
+
+    Raises:
+        ValueError: if the GUID is empty, has a blank or a non-ASCII character, or is longer
+            than the shim accepts, or ``real_variables`` is not a count below 2**31.
+    """
+    if not guid or len(guid) > GUID_MAX or not guid.isascii() or any(
+            ch.isspace() or not ch.isprintable() for ch in guid):
+        raise ValueError(f"GUID {guid!r}: must be 1 to {GUID_MAX} printable ASCII characters "
+                         "without blanks (it is one token of the serialized-state header)")
+    if isinstance(real_variables, bool) or not isinstance(real_variables, int) \
+            or not 0 <= real_variables < 2**31:
+        raise ValueError(f"real_variables = {real_variables!r}: must be an int from 0 to 2**31 - 1 "
+                         "(pythonfmu passes value references to Python as a C int)")
+    return "\n".join([
+        "# Written by suspension_fmu.native.install_shim: what the native shim in binaries/linux64",
+        "# checks FMI calls against (one key=value per line).",
+        "format=1",
+        f"guid={guid}",
+        f"model_identifier={model_identifier}",
+        f"real_variables={real_variables}",
+    ]) + "\n"
+
+
+def check_model_description(fmu_dir: Path, guid: str, real_variables: int) -> None:
+    """Check that modelDescription.xml says what fmu_interface.txt will: its GUID, and Real
+    variables with value references exactly 0..real_variables-1 and no others.
+
+    Raises:
+        RuntimeError: if it does not (the shim would refuse every instantiation or value).
+    """
+    path = Path(fmu_dir) / "modelDescription.xml"
+    root = ET.parse(path).getroot()
+    if root.get("guid") != guid:
+        raise RuntimeError(f"{path}: guid {root.get('guid')!r} differs from the GUID given to "
+                           f"install_shim, {guid!r}")
+    refs, others = [], []
+    for var in root.iter("ScalarVariable"):
+        if var.find("Real") is None:
+            others.append(var.get("name"))
+        else:
+            refs.append(int(var.get("valueReference")))
+    if others:
+        raise RuntimeError(f"{path}: variables that are not Real ({', '.join(others[:5])}): the "
+                           "shim serves Real variables only")
+    if sorted(refs) != list(range(real_variables)):
+        raise RuntimeError(f"{path}: the Real value references are not exactly 0.."
+                           f"{real_variables - 1} ({len(refs)} variables)")
+
+
 def compile_shim(output: Path) -> None:
     """Compile the shim's C sources into the shared library ``output``.
 
@@ -185,22 +253,27 @@ def compile_shim(output: Path) -> None:
     output.chmod(0o755)
 
 
-def install_shim(fmu_dir: Path, model_identifier: str) -> None:
+def install_shim(fmu_dir: Path, model_identifier: str, *, guid: str, real_variables: int) -> None:
     """Put the native shim in front of pythonfmu's linux64 binary of an unzipped FMU.
 
     ``binaries/linux64/<model_identifier>.so`` (pythonfmu's binary) becomes
-    ``<model_identifier>_pythonfmu.so``, the freshly compiled shim takes its name, and
+    ``<model_identifier>_pythonfmu.so``, the freshly compiled shim takes its name,
     ``resources/python_env.txt`` records the libpython and ``sys.path`` of the *running*
-    interpreter, which must be the one whose environment the FMU is to run with.
-    Running it again on the same folder rebuilds the shim and rewrites the file.
+    interpreter, which must be the one whose environment the FMU is to run with, and
+    ``resources/fmu_interface.txt`` the GUID and the number of Real variables.
+    Running it again on the same folder rebuilds the shim and rewrites the files.
 
     Args:
         fmu_dir: the unzipped FMU folder (with modelDescription.xml, binaries/, resources/).
         model_identifier: the co-simulation model identifier of the FMU.
+        guid: the FMU's GUID (the one in its modelDescription.xml).
+        real_variables: the number of variables; their value references are 0..N-1, all Real.
 
     Raises:
-        RuntimeError: if the C compiler or the shared libpython is missing, or the folder
-            holds no linux64 binary for ``model_identifier``.
+        ValueError: if ``guid`` or ``real_variables`` cannot be written (see :func:`fmu_interface`).
+        RuntimeError: if the C compiler or the shared libpython is missing, the folder holds no
+            linux64 binary for ``model_identifier``, or modelDescription.xml disagrees with
+            ``guid`` and ``real_variables``.
     """
     fmu_dir = Path(fmu_dir)
     binaries = fmu_dir / "binaries" / "linux64"
@@ -212,6 +285,8 @@ def install_shim(fmu_dir: Path, model_identifier: str) -> None:
     if not resources.is_dir():
         raise RuntimeError(f"no resources folder in {fmu_dir}")
 
+    interface = fmu_interface(model_identifier, guid, real_variables)
+    check_model_description(fmu_dir, guid, real_variables)
     environment = python_environment(model_identifier)  # fails early if no libpython
     with tempfile.TemporaryDirectory(prefix="suspension_fmu_shim_out_") as tmp:
         shim = Path(tmp, "shim.so")
@@ -221,3 +296,4 @@ def install_shim(fmu_dir: Path, model_identifier: str) -> None:
         shutil.copyfile(shim, stock)
         stock.chmod(0o755)
     (resources / ENV_FILE_NAME).write_text(environment, encoding="utf-8")
+    (resources / INTERFACE_FILE_NAME).write_text(interface, encoding="utf-8")

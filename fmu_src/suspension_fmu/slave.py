@@ -162,16 +162,19 @@ class SuspensionSlave(Fmi2Slave):
 
     @never_raises
     def get_real(self, vrs):
-        for vr in vrs:
-            self._variable(vr, "fmi2GetReal")
+        if vrs and not (min(vrs) >= 0 and max(vrs) < len(self.spec)):  # per step: the cheap test
+            for vr in vrs:
+                self._variable(vr, "fmi2GetReal")
         if not self.fresh and self.corner is not None:
             self._refresh()
         values = self.values
         result = [values[vr] for vr in vrs]
-        for vr, value in zip(vrs, result):
-            if not math.isfinite(value):  # never an fmi2OK non-finite output
-                raise Refused(f"fmi2GetReal: {self.names[vr]} = {value} is not finite: the model "
-                              "left its valid range")
+        total = sum(result)
+        if total - total != 0.0:  # NaN or inf somewhere (or an overflowing sum): never fmi2OK
+            for vr, value in zip(vrs, result):
+                if not math.isfinite(value):
+                    raise Refused(f"fmi2GetReal: {self.names[vr]} = {value} is not finite: the "
+                                  "model left its valid range")
         return result
 
     def _refresh(self):

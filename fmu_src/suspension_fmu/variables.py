@@ -1,5 +1,7 @@
 """What one FMU variable is: the metadata the model description needs beyond pythonfmu's."""
 
+from __future__ import annotations  # `float | None` below, on Python 3.9 too
+
 from dataclasses import dataclass
 
 

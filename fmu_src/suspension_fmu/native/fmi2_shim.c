@@ -1,7 +1,8 @@
 /*
- * fmi2_shim.c: the FMU's binaries/linux64/<modelIdentifier>.so, a thin native layer between an
+ * fmi2_shim.c: the FMU's binaries/linux64/<modelIdentifier>.so, a native layer between an
  * FMI 2.0 co-simulation host and pythonfmu's binary (shipped in the FMU renamed to
  * <modelIdentifier>_pythonfmu.so, named by the "real_binary" entry of resources/python_env.txt).
+ * This file is the process side; fmi2_calls.c checks and forwards the calls on an instance.
  *
  * What it adds to pythonfmu's binary:
  *  1. Loading in a host that is not a Python process: if no libpython is loaded it dlopens the
@@ -11,25 +12,41 @@
  *     "site" entry so .pth files, e.g. editable installs, work), before pythonfmu sees Python.
  *  2. fmi2Error: the host's logger is wrapped; a message logged with status fmi2Error or
  *     fmi2Fatal during a call (pythonfmu: self.log(msg, Fmi2Status.error)) makes that call
- *     return at least that status instead of fmi2OK/fmi2Discard. The instance stays usable.
- *     Error and fatal messages always reach the host, whatever loggingOn says; pythonfmu's
- *     messages are passed on as data ("%s"), never as a format string.
- *  3. A clean process exit: see shim_at_exit().
- *  4. A clear message when a Python module is missing (fmi2Instantiate returns NULL).
- *  5. A reference-count fix for pythonfmu's fmi2Instantiate: see pin_slave_globals().
+ *     return at least that status instead of fmi2OK/fmi2Discard. Error and fatal messages
+ *     always reach the host, whatever loggingOn says; pythonfmu's messages are passed on as
+ *     data ("%s"), never as a format string.
+ *  3. A shield against pythonfmu 0.7.0's fatal flaws (fmi2_calls.c): after any Python exception
+ *     it has released the instance's Python objects without forgetting them, so the next
+ *     exception or fmi2FreeInstance crashes the process; it wraps value references >= 2^31 to
+ *     negative list indices; it aborts on a NULL instanceName; it frees any pointer given to
+ *     fmi2FreeFMUstate; it ignores the GUID and fmuType. The shim checks every call against the
+ *     FMI 2.0 co-simulation state table and its arguments against resources/fmu_interface.txt,
+ *     wraps FMU states (so only states of the instance reach pythonfmu) and frames serialized
+ *     states with a header (GUID, state-machine state).
+ *     The error policy: a refused call returns fmi2Error, logs function, offending value and
+ *     rule (category logStatusError) and changes nothing, so a master may go on (a leniency
+ *     beyond the standard). fmi2Fatal only when pythonfmu returns it or the slave logs it: the
+ *     instance is then unusable, every later call but fmi2FreeInstance returns fmi2Fatal.
+ *  4. fmi2Instantiate checks (functions, instanceName, fmuType, fmuGUID) before loading Python.
+ *  5. A clean process exit: see shim_at_exit().
+ *  6. A clear message when a Python module is missing (fmi2Instantiate returns NULL).
+ *  7. A reference-count fix for pythonfmu's fmi2Instantiate: see pin_slave_globals().
  *
  * Inside a Python host (libpython loaded, Python initialised) it neither initialises Python nor
- * touches sys.path; every call is forwarded as before.
+ * touches sys.path.
  *
  * resources/python_env.txt: UTF-8 text, one "key=value" per line, '#' starts a comment line.
  *   format=1, real_binary=<path relative to the FMU root>, libpython=<absolute path>,
  *   home=<sys.base_prefix>, executable=<sys.executable>, python_version=<x.y.z>,
  *   path=<sys.path entry> (repeated, in order), site=<site-packages dir> (repeated).
+ * resources/fmu_interface.txt: same syntax. format=1, guid=<the FMU's GUID>,
+ *   model_identifier=<id>, real_variables=<N> (value references 0..N-1, all Real).
  */
 #define _GNU_SOURCE
-#include "fmi2_abi.h"
+#include "shim.h"
 
 #include <dlfcn.h>
+#include <errno.h>
 #include <limits.h>
 #include <pthread.h>
 #include <stdarg.h>
@@ -38,36 +55,11 @@
 #include <string.h>
 #include <unistd.h>
 
-#define EXPORT __attribute__((visibility("default")))
 #define ENV_FILE_NAME "python_env.txt"
-#define SHIM_MAGIC 0x53484d32u /* "SHM2" */
-#define MSG_MAX 512
+#define INTERFACE_FILE_NAME "fmu_interface.txt"
 
-/* ------------------------------------------------------------------------------------------ */
-/* The Python C-API functions the shim uses, resolved with dlsym (the shim does not link       */
-/* libpython, so it loads in any host).                                                         */
-
-typedef void PyObj;
-static struct {
-    int (*IsInitialized)(void);
-    void (*InitializeEx)(int);
-    int (*FinalizeEx)(void);
-    void *(*SaveThread)(void);
-    void (*RestoreThread)(void *);
-    int (*GILStateEnsure)(void);
-    void (*GILStateRelease)(int);
-    PyObj *(*ImportAddModule)(const char *);
-    PyObj *(*ImportGetModuleDict)(void);
-    PyObj *(*ModuleGetDict)(PyObj *);
-    PyObj *(*RunStringFlags)(const char *, int, PyObj *, PyObj *, void *);
-    PyObj *(*DictGetItemString)(PyObj *, const char *);
-    PyObj *(*ObjectCallFunction)(PyObj *, const char *, ...);
-    const char *(*UnicodeAsUTF8)(PyObj *);
-    PyObj *(*SysGetObject)(const char *);
-    void (*DecRef)(PyObj *);
-    void (*ErrPrint)(void);
-    PyObj *None; /* &_Py_NoneStruct */
-} py;
+PyApi py;
+RealApi real;
 
 #define PY_FILE_INPUT 257 /* Py_file_input */
 #define BOOTSTRAP_MODULE "_suspension_fmu_native"
@@ -127,46 +119,6 @@ static const char BOOTSTRAP_CODE[] =
     "            pass\n";
 
 /* ------------------------------------------------------------------------------------------ */
-/* pythonfmu's binary                                                                           */
-
-static struct {
-    void *handle;
-    void (*finalize)(void); /* finalizePythonInterpreter(): pythonfmu's "pyState = nullptr" */
-    fmi2SetDebugLoggingTYPE *SetDebugLogging;
-    fmi2InstantiateTYPE *Instantiate;
-    fmi2FreeInstanceTYPE *FreeInstance;
-    fmi2SetupExperimentTYPE *SetupExperiment;
-    fmi2EnterInitializationModeTYPE *EnterInitializationMode;
-    fmi2ExitInitializationModeTYPE *ExitInitializationMode;
-    fmi2TerminateTYPE *Terminate;
-    fmi2ResetTYPE *Reset;
-    fmi2GetRealTYPE *GetReal;
-    fmi2GetIntegerTYPE *GetInteger;
-    fmi2GetBooleanTYPE *GetBoolean;
-    fmi2GetStringTYPE *GetString;
-    fmi2SetRealTYPE *SetReal;
-    fmi2SetIntegerTYPE *SetInteger;
-    fmi2SetBooleanTYPE *SetBoolean;
-    fmi2SetStringTYPE *SetString;
-    fmi2GetFMUstateTYPE *GetFMUstate;
-    fmi2SetFMUstateTYPE *SetFMUstate;
-    fmi2FreeFMUstateTYPE *FreeFMUstate;
-    fmi2SerializedFMUstateSizeTYPE *SerializedFMUstateSize;
-    fmi2SerializeFMUstateTYPE *SerializeFMUstate;
-    fmi2DeSerializeFMUstateTYPE *DeSerializeFMUstate;
-    fmi2GetDirectionalDerivativeTYPE *GetDirectionalDerivative;
-    fmi2SetRealInputDerivativesTYPE *SetRealInputDerivatives;
-    fmi2GetRealOutputDerivativesTYPE *GetRealOutputDerivatives;
-    fmi2DoStepTYPE *DoStep;
-    fmi2CancelStepTYPE *CancelStep;
-    fmi2GetStatusTYPE *GetStatus;
-    fmi2GetRealStatusTYPE *GetRealStatus;
-    fmi2GetIntegerStatusTYPE *GetIntegerStatus;
-    fmi2GetBooleanStatusTYPE *GetBooleanStatus;
-    fmi2GetStringStatusTYPE *GetStringStatus;
-} real;
-
-/* ------------------------------------------------------------------------------------------ */
 /* Process state of this shim (one per FMU binary; two FMUs have two independent copies).       */
 
 static pthread_mutex_t g_lock = PTHREAD_MUTEX_INITIALIZER;
@@ -188,21 +140,19 @@ typedef struct {
     int have_env_file;
 } Layout;
 
-typedef struct {
-    unsigned magic;
-    fmi2Component real;
-    fmi2CallbackFunctions host;    /* the host's callbacks (copied) */
-    fmi2CallbackFunctions to_real; /* ours, given to pythonfmu: componentEnvironment = this */
-    char *name;
-    int logging_on;                /* the host's loggingOn / fmi2SetDebugLogging */
-    char **categories;
-    size_t ncategories;
-    fmi2Status worst;              /* worst status logged during the current call */
-    char missing_module[128];      /* from "No module named '...'" during fmi2Instantiate */
-} ShimInstance;
-
 /* ------------------------------------------------------------------------------------------ */
 /* Helpers                                                                                      */
+
+static const char *default_category(fmi2Status status)
+{
+    switch (status) {
+    case fmi2Warning: return "logStatusWarning";
+    case fmi2Discard: return "logStatusDiscard";
+    case fmi2Error: return "logStatusError";
+    case fmi2Fatal: return "logStatusFatal";
+    default: return "logAll";
+    }
+}
 
 static void host_log(const fmi2CallbackFunctions *cb, fmi2String name, fmi2Status status,
                      const char *fmt, ...) __attribute__((format(printf, 4, 5)));
@@ -216,10 +166,24 @@ static void host_log(const fmi2CallbackFunctions *cb, fmi2String name, fmi2Statu
     vsnprintf(msg, sizeof msg, fmt, ap);
     va_end(ap);
     if (cb && cb->logger)
-        cb->logger(cb->componentEnvironment, name ? name : "", status,
-                   status >= fmi2Error ? "logStatusError" : "logAll", "%s", msg);
+        cb->logger(cb->componentEnvironment, name ? name : "", status, default_category(status),
+                   "%s", msg);
     else
         fprintf(stderr, "[%s] %s\n", name ? name : "fmu", msg);
+}
+
+void printable(char *out, size_t n, const char *bytes, size_t size, size_t limit)
+{
+    size_t k = 0, i = 0;
+    for (; i < size && i < limit && k + 5 < n; i++) {
+        unsigned char ch = (unsigned char)bytes[i];
+        if (ch >= 0x20 && ch < 0x7f && ch != '\'' && ch != '\\')
+            out[k++] = (char)ch;
+        else
+            k += snprintf(out + k, n - k, "\\x%02x", ch);
+    }
+    if (i < size && k + 4 < n) k += snprintf(out + k, n - k, "...");
+    out[k < n ? k : n - 1] = '\0';
 }
 
 static int copy_str(char *dst, size_t n, const char *src)
@@ -355,6 +319,89 @@ static void find_layout(const char *resource_uri, Layout *L)
     }
 }
 
+/* What the build recorded about the FMU's interface (resources/fmu_interface.txt). */
+typedef struct {
+    char guid[GUID_MAX];
+    size_t real_variables;
+} Interface;
+
+/* Reads fmu_interface.txt from the resources folder find_layout() found; -1 and err if it is
+   missing or does not say what the shim needs. */
+static int read_interface(const Layout *L, Interface *I, const char *resource_uri, char *err,
+                          size_t errn)
+{
+    char path[PATH_MAX], line[GUID_MAX + 64], shown[4 * 200 + 8];
+    int format = 0, have_count = 0, lineno = 0, rc = 0;
+    memset(I, 0, sizeof *I);
+    if (!L->resources[0] ||
+        join(path, sizeof path, L->resources, "/" INTERFACE_FILE_NAME)) {
+        if (resource_uri)
+            printable(shown, sizeof shown, resource_uri, strlen(resource_uri), 200);
+        snprintf(err, errn, "fmi2Instantiate: cannot find the FMU's resources folder "
+                 "(fmuResourceLocation %s, nor next to this library), so not "
+                 "resources/" INTERFACE_FILE_NAME, resource_uri ? shown : "NULL");
+        return -1;
+    }
+    FILE *f = fopen(path, "r");
+    if (!f) {
+        int e = errno;
+        printable(shown, sizeof shown, path, strlen(path), 200);
+        snprintf(err, errn, "fmi2Instantiate: cannot read %s (%s): the FMU is incomplete, "
+                 "rebuild it with build_fmu.py", shown, strerror(e));
+        return -1;
+    }
+    while (!rc && fgets(line, sizeof line, f)) {
+        lineno++;
+        size_t n = strlen(line);
+        if (n && line[n - 1] == '\n')
+            line[--n] = '\0';
+        else if (!feof(f)) {
+            snprintf(err, errn, "fmi2Instantiate: %s line %d is too long", path, lineno);
+            rc = -1;
+            break;
+        }
+        if (n && line[n - 1] == '\r') line[--n] = '\0';
+        char *eq = strchr(line, '=');
+        if (line[0] == '#' || !eq) continue;
+        *eq = '\0';
+        const char *key = line, *value = eq + 1;
+        if (!strcmp(key, "format")) {
+            format = !strcmp(value, "1");
+            if (!format) {
+                snprintf(err, errn, "fmi2Instantiate: %s has format=%s; this binary reads "
+                         "format 1", path, value);
+                rc = -1;
+            }
+        } else if (!strcmp(key, "guid")) {
+            /* one token of the serialized-state header (fmi2_calls.c) */
+            if (copy_str(I->guid, sizeof I->guid, value) || strpbrk(value, " \t")) {
+                snprintf(err, errn, "fmi2Instantiate: %s line %d: the guid has a blank or is "
+                         "longer than %d bytes", path, lineno, GUID_MAX - 1);
+                rc = -1;
+            }
+        } else if (!strcmp(key, "real_variables")) {
+            char *end;
+            errno = 0;
+            unsigned long long v = strtoull(value, &end, 10);
+            /* pythonfmu passes value references to Python as a C int */
+            if (!value[0] || *end || value[0] == '-' || errno || v > INT_MAX) {
+                snprintf(err, errn, "fmi2Instantiate: %s line %d: real_variables=%s is not a "
+                         "count from 0 to %d", path, lineno, value, INT_MAX);
+                rc = -1;
+            }
+            I->real_variables = (size_t)v;
+            have_count = 1;
+        }
+    }
+    fclose(f);
+    if (!rc && (!format || !I->guid[0] || !have_count)) {
+        snprintf(err, errn, "fmi2Instantiate: %s lacks %s", path,
+                 !format ? "format=1" : !I->guid[0] ? "guid=" : "real_variables=");
+        rc = -1;
+    }
+    return rc;
+}
+
 /* ------------------------------------------------------------------------------------------ */
 /* Python                                                                                       */
 
@@ -382,11 +429,14 @@ static int resolve_python(char *err, size_t errn)
     RESOLVE(RunStringFlags, "PyRun_StringFlags");
     RESOLVE(DictGetItemString, "PyDict_GetItemString");
     RESOLVE(ObjectCallFunction, "PyObject_CallFunction");
+    RESOLVE(ObjectIsInstance, "PyObject_IsInstance");
     RESOLVE(UnicodeAsUTF8, "PyUnicode_AsUTF8");
     RESOLVE(SysGetObject, "PySys_GetObject");
     RESOLVE(DecRef, "Py_DecRef");
     RESOLVE(ErrPrint, "PyErr_Print");
+    RESOLVE(ErrClear, "PyErr_Clear");
     RESOLVE(None, "_Py_NoneStruct");
+    RESOLVE(DictType, "PyDict_Type");
     return 0;
 }
 
@@ -629,7 +679,6 @@ static int load_real(const Layout *L, char *err, size_t errn)
         snprintf(err, errn, "cannot load pythonfmu's binary: %s", dlerror());
         return -1;
     }
-    REAL_SYM(SetDebugLogging, "fmi2SetDebugLogging");
     REAL_SYM(Instantiate, "fmi2Instantiate");
     REAL_SYM(FreeInstance, "fmi2FreeInstance");
     REAL_SYM(SetupExperiment, "fmi2SetupExperiment");
@@ -638,24 +687,14 @@ static int load_real(const Layout *L, char *err, size_t errn)
     REAL_SYM(Terminate, "fmi2Terminate");
     REAL_SYM(Reset, "fmi2Reset");
     REAL_SYM(GetReal, "fmi2GetReal");
-    REAL_SYM(GetInteger, "fmi2GetInteger");
-    REAL_SYM(GetBoolean, "fmi2GetBoolean");
-    REAL_SYM(GetString, "fmi2GetString");
     REAL_SYM(SetReal, "fmi2SetReal");
-    REAL_SYM(SetInteger, "fmi2SetInteger");
-    REAL_SYM(SetBoolean, "fmi2SetBoolean");
-    REAL_SYM(SetString, "fmi2SetString");
     REAL_SYM(GetFMUstate, "fmi2GetFMUstate");
     REAL_SYM(SetFMUstate, "fmi2SetFMUstate");
     REAL_SYM(FreeFMUstate, "fmi2FreeFMUstate");
     REAL_SYM(SerializedFMUstateSize, "fmi2SerializedFMUstateSize");
     REAL_SYM(SerializeFMUstate, "fmi2SerializeFMUstate");
     REAL_SYM(DeSerializeFMUstate, "fmi2DeSerializeFMUstate");
-    REAL_SYM(GetDirectionalDerivative, "fmi2GetDirectionalDerivative");
-    REAL_SYM(SetRealInputDerivatives, "fmi2SetRealInputDerivatives");
-    REAL_SYM(GetRealOutputDerivatives, "fmi2GetRealOutputDerivatives");
     REAL_SYM(DoStep, "fmi2DoStep");
-    REAL_SYM(CancelStep, "fmi2CancelStep");
     REAL_SYM(GetStatus, "fmi2GetStatus");
     REAL_SYM(GetRealStatus, "fmi2GetRealStatus");
     REAL_SYM(GetIntegerStatus, "fmi2GetIntegerStatus");
@@ -691,17 +730,6 @@ static int ensure_loaded(const Layout *L, char *err, size_t errn)
 /* ------------------------------------------------------------------------------------------ */
 /* The logger given to pythonfmu                                                                */
 
-static const char *default_category(fmi2Status status)
-{
-    switch (status) {
-    case fmi2Warning: return "logStatusWarning";
-    case fmi2Discard: return "logStatusDiscard";
-    case fmi2Error: return "logStatusError";
-    case fmi2Fatal: return "logStatusFatal";
-    default: return "logAll";
-    }
-}
-
 static int category_enabled(const ShimInstance *s, const char *category)
 {
     if (!s->logging_on) return 0;
@@ -733,6 +761,8 @@ static void shim_logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2S
     if (!message) message = "";
     if (!category || !category[0]) category = default_category(status);
     if ((status == fmi2Error || status == fmi2Fatal) && status > s->worst) s->worst = status;
+    if (status == fmi2Fatal && !s->fatal_message[0])
+        snprintf(s->fatal_message, sizeof s->fatal_message, "%s", message);
     note_missing_module(s, message);
     if ((status == fmi2Error || status == fmi2Fatal || category_enabled(s, category)) &&
         s->host.logger)
@@ -743,23 +773,63 @@ static void shim_logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2S
 static void *shim_calloc(size_t n, size_t size) { return calloc(n, size); }
 static void shim_free(void *p) { free(p); }
 
+/* The shim's own messages about an instance. Errors and fatal messages always reach the host
+   (as pythonfmu's do); the others only with the category enabled. */
+void shim_log(const ShimInstance *s, fmi2Status status, const char *fmt, ...)
+{
+    char msg[4 * MSG_MAX];
+    const char *category = default_category(status);
+    if (status < fmi2Error && !category_enabled(s, category)) return;
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(msg, sizeof msg, fmt, ap);
+    va_end(ap);
+    if (s->host.logger)
+        s->host.logger(s->host.componentEnvironment, s->name, status, category, "%s", msg);
+}
+
 /* ------------------------------------------------------------------------------------------ */
 /* Instances                                                                                    */
 
-static ShimInstance *shim_of(fmi2Component c)
+/* Live instances of this shim. A call is forwarded only for a pointer found here, so a NULL,
+   foreign, freed or garbage fmi2Component is answered with fmi2Error and never dereferenced. */
+static pthread_mutex_t g_instances_lock = PTHREAD_MUTEX_INITIALIZER;
+static ShimInstance *g_instances;
+
+static void register_instance(ShimInstance *s)
 {
-    ShimInstance *s = (ShimInstance *)c;
-    return (s && s->magic == SHIM_MAGIC) ? s : NULL;
+    pthread_mutex_lock(&g_instances_lock);
+    s->next_live = g_instances;
+    g_instances = s;
+    pthread_mutex_unlock(&g_instances_lock);
 }
 
-/* The status a call returns: pythonfmu's, raised to what the slave logged as error/fatal. */
-static fmi2Status result(ShimInstance *s, fmi2Status st)
+void unregister_instance(ShimInstance *s)
 {
-    if (s->worst >= fmi2Error && st < s->worst) return s->worst;
-    return st;
+    pthread_mutex_lock(&g_instances_lock);
+    for (ShimInstance **p = &g_instances; *p; p = &(*p)->next_live)
+        if (*p == s) {
+            *p = s->next_live;
+            break;
+        }
+    pthread_mutex_unlock(&g_instances_lock);
 }
 
-static void free_categories(ShimInstance *s)
+ShimInstance *shim_of(fmi2Component c)
+{
+    ShimInstance *found = NULL;
+    if (!c) return NULL;
+    pthread_mutex_lock(&g_instances_lock);
+    for (ShimInstance *s = g_instances; s; s = s->next_live)
+        if (s == c) {
+            found = s;
+            break;
+        }
+    pthread_mutex_unlock(&g_instances_lock);
+    return found;
+}
+
+void free_categories(ShimInstance *s)
 {
     for (size_t i = 0; i < s->ncategories; i++) free(s->categories[i]);
     free(s->categories);
@@ -767,7 +837,7 @@ static void free_categories(ShimInstance *s)
     s->ncategories = 0;
 }
 
-static void free_shim(ShimInstance *s)
+void free_shim(ShimInstance *s)
 {
     free_categories(s);
     free(s->name);
@@ -779,17 +849,52 @@ EXPORT const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 
 EXPORT const char *fmi2GetVersion(void) { return fmi2Version; }
 
+/* The checks pythonfmu skips (it aborts on a NULL instanceName, ignores fmuType and fmuGUID),
+   done before Python is loaded; the GUID against resources/fmu_interface.txt. */
+static int check_instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                             fmi2String fmuResourceLocation, const Layout *L, Interface *I,
+                             char *err, size_t errn)
+{
+    if (!instanceName || !instanceName[0]) {
+        snprintf(err, errn, "fmi2Instantiate: instanceName is %s (FMI 2.0 requires a non-empty "
+                 "name)", instanceName ? "empty" : "NULL");
+        return -1;
+    }
+    if (fmuType != fmi2CoSimulation) {
+        snprintf(err, errn, "fmi2Instantiate: fmuType %s (%d) refused: this FMU implements "
+                 "co-simulation only (fmi2CoSimulation = 1)",
+                 fmuType == fmi2ModelExchange ? "fmi2ModelExchange" : "unknown", (int)fmuType);
+        return -1;
+    }
+    if (read_interface(L, I, fmuResourceLocation, err, errn)) return -1;
+    if (!fmuGUID) {
+        snprintf(err, errn, "fmi2Instantiate: fmuGUID is NULL (this FMU's GUID is %s)", I->guid);
+        return -1;
+    }
+    if (strcmp(fmuGUID, I->guid)) {
+        char given[4 * 80 + 8];
+        printable(given, sizeof given, fmuGUID, strlen(fmuGUID), 80);
+        snprintf(err, errn, "fmi2Instantiate: fmuGUID %s does not match this FMU's GUID %s (the "
+                 "host read the modelDescription.xml of another FMU or build)", given, I->guid);
+        return -1;
+    }
+    return 0;
+}
+
 EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
                                      fmi2String fmuGUID, fmi2String fmuResourceLocation,
                                      const fmi2CallbackFunctions *functions, fmi2Boolean visible,
                                      fmi2Boolean loggingOn)
 {
     Layout L;
+    Interface I;
     char err[2 * PATH_MAX];
     char uri[PATH_MAX + 8];
-    if (!functions) return NULL;
+    if (!functions || !functions->logger) return NULL; /* no way to say why */
     find_layout(fmuResourceLocation, &L);
-    if (ensure_loaded(&L, err, sizeof err)) {
+    if (check_instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &L, &I, err,
+                          sizeof err) ||
+        ensure_loaded(&L, err, sizeof err)) {
         host_log(functions, instanceName, fmi2Error, "%s", err);
         return NULL;
     }
@@ -798,24 +903,28 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
     if (!s) return NULL;
     s->magic = SHIM_MAGIC;
     s->host = *functions;
-    s->name = strdup(instanceName ? instanceName : "");
+    s->name = strdup(instanceName);
+    if (!s->name) {
+        free(s);
+        return NULL;
+    }
     s->logging_on = loggingOn;
+    s->mode = MODE_INSTANTIATED;
+    copy_str(s->guid, sizeof s->guid, I.guid);
+    s->real_variables = I.real_variables;
     s->to_real.logger = shim_logger;
     s->to_real.allocateMemory = functions->allocateMemory ? functions->allocateMemory : shim_calloc;
     s->to_real.freeMemory = functions->freeMemory ? functions->freeMemory : shim_free;
     s->to_real.stepFinished = NULL;
     s->to_real.componentEnvironment = s;
 
-    /* pythonfmu strips "file://" and does not decode: give it the decoded local path. */
-    const char *location = fmuResourceLocation;
-    if (L.resources[0]) {
-        snprintf(uri, sizeof uri, "file://%s", L.resources);
-        location = uri;
-    }
+    /* pythonfmu strips "file://" and does not decode: give it the decoded local path (always
+       known here: fmu_interface.txt was read from it). */
+    snprintf(uri, sizeof uri, "file://%s", L.resources);
     /* loggingOn is always true for pythonfmu (it drops messages otherwise, errors included);
        the shim filters for the host. */
     pin_slave_globals(L.resources);
-    s->real = real.Instantiate(instanceName, fmuType, fmuGUID, location, &s->to_real, visible,
+    s->real = real.Instantiate(instanceName, fmuType, fmuGUID, uri, &s->to_real, visible,
                                fmi2True);
     if (!s->real) {
         if (s->missing_module[0]) {
@@ -842,113 +951,7 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
         free_shim(s);
         return NULL;
     }
+    s->fatal_message[0] = '\0'; /* only what happens to the instance from now on counts */
+    register_instance(s);
     return s;
 }
-
-EXPORT void fmi2FreeInstance(fmi2Component c)
-{
-    ShimInstance *s = shim_of(c);
-    if (!s) return;
-    real.FreeInstance(s->real); /* may still log: s stays valid until it returns */
-    free_shim(s);
-}
-
-EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn,
-                                      size_t nCategories, const fmi2String categories[])
-{
-    ShimInstance *s = shim_of(c);
-    if (!s) return fmi2Error;
-    free_categories(s);
-    s->logging_on = loggingOn;
-    if (nCategories > 0 && categories) {
-        s->categories = calloc(nCategories, sizeof *s->categories);
-        if (!s->categories) return fmi2Error;
-        for (size_t i = 0; i < nCategories; i++)
-            if (categories[i] && (s->categories[s->ncategories] = strdup(categories[i])))
-                s->ncategories++;
-    }
-    /* pythonfmu keeps logging everything to the shim, which filters (see shim_logger). */
-    return fmi2OK;
-}
-
-/* Forward a call with the instance as first argument; ARGS includes the real instance. */
-#define FORWARD(fn, PARAMS, ARGS)                                                              \
-    EXPORT fmi2Status fmi2##fn PARAMS                                                          \
-    {                                                                                          \
-        ShimInstance *s = shim_of(c);                                                          \
-        if (!s) return fmi2Error;                                                              \
-        s->worst = fmi2OK;                                                                     \
-        return result(s, real.fn ARGS);                                                        \
-    }
-
-FORWARD(SetupExperiment,
-        (fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance, fmi2Real startTime,
-         fmi2Boolean stopTimeDefined, fmi2Real stopTime),
-        (s->real, toleranceDefined, tolerance, startTime, stopTimeDefined, stopTime))
-FORWARD(EnterInitializationMode, (fmi2Component c), (s->real))
-FORWARD(ExitInitializationMode, (fmi2Component c), (s->real))
-FORWARD(Terminate, (fmi2Component c), (s->real))
-FORWARD(Reset, (fmi2Component c), (s->real))
-FORWARD(GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]),
-        (s->real, vr, nvr, value))
-FORWARD(GetInteger,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[]),
-        (s->real, vr, nvr, value))
-FORWARD(GetBoolean,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[]),
-        (s->real, vr, nvr, value))
-FORWARD(GetString,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[]),
-        (s->real, vr, nvr, value))
-FORWARD(SetReal,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]),
-        (s->real, vr, nvr, value))
-FORWARD(SetInteger,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[]),
-        (s->real, vr, nvr, value))
-FORWARD(SetBoolean,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[]),
-        (s->real, vr, nvr, value))
-FORWARD(SetString,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[]),
-        (s->real, vr, nvr, value))
-FORWARD(GetFMUstate, (fmi2Component c, fmi2FMUstate *state), (s->real, state))
-FORWARD(SetFMUstate, (fmi2Component c, fmi2FMUstate state), (s->real, state))
-FORWARD(FreeFMUstate, (fmi2Component c, fmi2FMUstate *state), (s->real, state))
-FORWARD(SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate state, size_t *size),
-        (s->real, state, size))
-FORWARD(SerializeFMUstate,
-        (fmi2Component c, fmi2FMUstate state, fmi2Byte serializedState[], size_t size),
-        (s->real, state, serializedState, size))
-FORWARD(DeSerializeFMUstate,
-        (fmi2Component c, const fmi2Byte serializedState[], size_t size, fmi2FMUstate *state),
-        (s->real, serializedState, size, state))
-FORWARD(GetDirectionalDerivative,
-        (fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,
-         const fmi2ValueReference vKnown_ref[], size_t nKnown, const fmi2Real dvKnown[],
-         fmi2Real dvUnknown[]),
-        (s->real, vUnknown_ref, nUnknown, vKnown_ref, nKnown, dvKnown, dvUnknown))
-FORWARD(SetRealInputDerivatives,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer order[],
-         const fmi2Real value[]),
-        (s->real, vr, nvr, order, value))
-FORWARD(GetRealOutputDerivatives,
-        (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer order[],
-         fmi2Real value[]),
-        (s->real, vr, nvr, order, value))
-FORWARD(DoStep,
-        (fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
-         fmi2Boolean noSetFMUStatePriorToCurrentPoint),
-        (s->real, currentCommunicationPoint, communicationStepSize,
-         noSetFMUStatePriorToCurrentPoint))
-FORWARD(CancelStep, (fmi2Component c), (s->real))
-FORWARD(GetStatus, (fmi2Component c, const fmi2StatusKind s_, fmi2Status *value),
-        (s->real, s_, value))
-FORWARD(GetRealStatus, (fmi2Component c, const fmi2StatusKind s_, fmi2Real *value),
-        (s->real, s_, value))
-FORWARD(GetIntegerStatus, (fmi2Component c, const fmi2StatusKind s_, fmi2Integer *value),
-        (s->real, s_, value))
-FORWARD(GetBooleanStatus, (fmi2Component c, const fmi2StatusKind s_, fmi2Boolean *value),
-        (s->real, s_, value))
-FORWARD(GetStringStatus, (fmi2Component c, const fmi2StatusKind s_, fmi2String *value),
-        (s->real, s_, value))

@@ -33,10 +33,17 @@ Properties:
      is refused with fmi2Error; bad fmi2Instantiate arguments give NULL; fmi2Reset and calls
      with nvr = 0 on Integer/Boolean/String succeed.
 
-Budget: FUZZ_EXAMPLES examples per test and model (default 8: about 3 minutes on 2 cores when
-the properties hold), models FUZZ_MODELS (default swing_arm; comma separated), fixed seed
-(derandomize); `./run fuzz` runs 500 examples of each on all three models. A failure message
-shows the shrunk sequence (numbered as in the transcripts) and the lines that differ.
+Budget and knobs (environment): FUZZ_EXAMPLES examples per test and model (default 60: about
+2.5 minutes on 2 cores while the properties hold; a failure adds up to 5 minutes of shrinking
+per test, FUZZ_SHRINK_SECONDS lowers that), FUZZ_MODELS (default swing_arm; comma separated),
+FUZZ_FMUS=a.fmu,b.fmu (fuzz these built FMUs instead of building FUZZ_MODELS). The seed is fixed
+(derandomize), there is no example database. `./run fuzz` runs 500 examples of each test on all
+three models.
+
+A failure message shows the shrunk sequence, numbered as the transcripts are, and the lines
+that differ. A memory error does not always crash (address-space randomisation): hypothesis
+then reports a FlakyFailure, whose message still holds the sequence. Replay one by hand:
+    python tests/fuzz_calls.py SEQ FMU_DIR      tests/host/fmi_host --replay SEQ FMU_DIR ID
 """
 
 from __future__ import annotations
@@ -64,7 +71,7 @@ CC = os.environ.get("CC", "cc")
 CALL_BOUND = 20.0                 # s, wall time of one call
 PROCESS_TIMEOUT_BASE = 30.0       # s
 PROCESS_TIMEOUT_PER_CALL = 0.5    # s
-EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "8"))
+EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "60"))
 MODELS = [m for m in os.environ.get("FUZZ_MODELS", "swing_arm").split(",") if m]
 # FUZZ_FMUS=a.fmu,b.fmu: fuzz these already built FMUs instead (named by file stem)
 PREBUILT = [Path(p) for p in os.environ.get("FUZZ_FMUS", "").split(",") if p]
@@ -270,8 +277,8 @@ class Gen:
 
     def setup(self):
         start = self.pick([0.0, 0.0, 1.5, -2.0, 1e6])
-        stop_defined = self.draw(st.integers(0, 3)) == 3
-        stop = start + self.pick([0.05, 0.02, 0.2]) if stop_defined else 0.0
+        stop_defined = self.draw(st.integers(0, 7)) == 7
+        stop = start + self.pick([0.2, 0.05, 1.0]) if stop_defined else 0.0
         tol_defined = self.draw(st.booleans())
         self.emit(_line("setup_experiment", int(tol_defined), 1e-6 if tol_defined else 0.0,
                         float(start), int(stop_defined), float(stop)))
@@ -336,31 +343,35 @@ class Gen:
         self.saved[k] = (self.phase, self.t, self.start, self.stop, self.max_step)
 
     def set_state(self):
-        k = self.pick(sorted(self.saved) or self.slots)
+        if not self.saved:
+            return self.get_state()  # plausible: save before restoring (empty slots: empty_slot)
+        k = self.pick(sorted(self.saved))
         self.emit(f"set_state {k}")
-        if k in self.saved:
-            self.phase, self.t, self.start, self.stop, self.max_step = self.saved[k]
+        self.phase, self.t, self.start, self.stop, self.max_step = self.saved[k]
 
     def free_state(self):
-        k = self.pick(sorted(self.saved) or self.slots)
+        if not self.saved:
+            return self.get_state()
+        k = self.pick(sorted(self.saved))
         self.emit(f"free_state {k}")
         self.saved.pop(k, None)
 
     def serialize(self):
-        k, b = self.pick(sorted(self.saved) or self.slots), self.pick(self.blobs)
+        if not self.saved:
+            self.get_state()
+        k, b = self.pick(sorted(self.saved)), self.pick(self.blobs)
         self.emit(f"serialize {k} {b}")
-        if k in self.saved:
-            self.blob_of[b] = self.saved[k]
+        self.blob_of[b] = self.saved[k]
 
     def deserialize(self):
-        b, k = self.pick(sorted(self.blob_of) or self.blobs), self.pick(self.slots)
+        if not self.blob_of:
+            return self.serialize()
+        b, k = self.pick(sorted(self.blob_of)), self.pick(self.slots)
         self.emit(f"deserialize {b} {k}")
-        if b in self.blob_of:
-            self.saved[k] = self.blob_of[b]
+        self.saved[k] = self.blob_of[b]
         if self.draw(st.booleans()):
             self.emit(f"set_state {k}")
-            if k in self.saved:
-                self.phase, self.t, self.start, self.stop, self.max_step = self.saved[k]
+            self.phase, self.t, self.start, self.stop, self.max_step = self.saved[k]
 
     def terminate(self):
         self.emit("terminate")

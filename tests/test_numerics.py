@@ -87,7 +87,8 @@ def test_cubic_spline_is_scipys_not_a_knot_spline(label, x, y):
 def test_pchip_is_scipys_pchip(label, x, y):
     ours, theirs = numerics.Pchip(x, y), scipy_interpolate.PchipInterpolator(x, y, axis=0)
     assert_same_pieces(ours, theirs, x, label)
-    assert_close(ours.d, theirs.derivative()(x), rtol=1e-9, what=f"{label}: slopes at the points")
+    # forces.Curve's straight ends take these slopes (scipy's derivative polynomial: to rounding)
+    assert_close(ours.d, theirs.derivative()(x), what=f"{label}: slopes at the points")
 
 
 @pytest.mark.parametrize("label, x, y", [c for c in CASES if c[2].ndim == 1 and "monotone" in c[0]],

@@ -266,9 +266,21 @@ def oldest_python():
     return (versions[supported[0]], supported[0]) if supported else (None, sorted(versions))
 
 
+def _oldest_numpy():
+    """numpy==<lower bound>.* from the FMU's run-time requirements ("numpy>=1.21,<3")."""
+    from suspension_fmu.build import RUN_TIME_REQUIREMENTS
+
+    (spec,) = [r for r in RUN_TIME_REQUIREMENTS if r.startswith("numpy>=")]
+    return f"numpy=={spec[len('numpy>='):].split(',')[0]}.*"
+
+
+OLDEST_NUMPY = _oldest_numpy()
+
+
 @pytest.fixture(scope="session")
 def old_python(tmp_path_factory):
-    """A venv of the oldest Python 3.9/3.10 with numpy only (from PyPI), made once per session."""
+    """A venv of the oldest Python 3.9/3.10 with the oldest admitted numpy only (from PyPI),
+    made once per session."""
     exe, version = oldest_python()
     if exe is None:
         pytest.skip(f"no Python 3.9 or 3.10 interpreter on this machine (found {version})")
@@ -279,7 +291,8 @@ def old_python(tmp_path_factory):
     python = venv / "bin" / "python"
     env = dict(os.environ, PIP_DISABLE_PIP_VERSION_CHECK="1", PIP_NO_INPUT="1")
     try:
-        pip = subprocess.run([str(python), "-m", "pip", "install", "-q", "--only-binary=:all:", "numpy"],
+        # The oldest numpy the FMU's requirements.txt admits (build.RUN_TIME_REQUIREMENTS).
+        pip = subprocess.run([str(python), "-m", "pip", "install", "-q", "--only-binary=:all:", OLDEST_NUMPY],
                              capture_output=True, text=True, timeout=300, env=env)
     except subprocess.TimeoutExpired:
         pytest.skip(f"pip install numpy into a {exe} venv took over 300 s")

@@ -21,7 +21,7 @@ from pythonfmu import FmuBuilder
 import suspension
 from suspension.corner import INPUTS
 from suspension.mechanism import Mechanism, check_mechanism
-from suspension.model import load_model, mirror
+from suspension.model import load_model, mirror, model_to_json
 from suspension.tables import Nodes
 
 from . import interface, model_description, native, packaging
@@ -96,7 +96,9 @@ def build_fmu(model_path, dist, progress=print, mirrored=False):
         progress(f"{model.name}: solving kinematic tables")
         nodes = Nodes.solve(Mechanism(model))
         nodes.save(stage / "tables.npz")
-        shutil.copy(model_path, stage / "model.toml")
+        shutil.copy(model_path, stage / "model.toml")  # for people: the data as written
+        # for the FMU: the parsed file, read at run time without a TOML reader (Python < 3.11)
+        (stage / "model.json").write_text(model_to_json(model_path, source_file=model_path.name))
         (stage / "variant.json").write_text(variant_text + "\n")
         _copy_package(CORE_DIR, stage / core_name, [p.name for p in CORE_DIR.glob("*.py")])
         _copy_package(ADAPTER_DIR, stage / adapter_name, ADAPTER_FILES)
@@ -107,7 +109,8 @@ def build_fmu(model_path, dist, progress=print, mirrored=False):
         progress(f"{model.name}: packaging with pythonfmu {pythonfmu.__version__}")
         raw = FmuBuilder.build_FMU(script, dest=tmp / "raw",
                                    project_files=[stage / core_name, stage / adapter_name,
-                                                  stage / "model.toml", stage / "variant.json",
+                                                  stage / "model.toml", stage / "model.json",
+                                                  stage / "variant.json",
                                                   stage / "tables.npz", stage / "requirements.txt"])
         _forget_modules(stage, core_name, adapter_name, script.stem)
         unpacked = tmp / "fmu"
@@ -136,11 +139,14 @@ def _copy_package(src, dest, files):
         shutil.copy(src / name, dest / name)
 
 
+# What the FMU needs where it runs (Python 3.9 or later): ranges, not the build's pins. The
+# lower numpy bound is the one tests/test_portable_core.py checks on the oldest Python; pythonfmu
+# must be the version whose binary the FMU carries (its Python API is that binary's other half).
+RUN_TIME_REQUIREMENTS = ("numpy>=1.21,<3", f"pythonfmu=={pythonfmu.__version__}")
+
+
 def _requirements():
-    lines = []
-    for dist in ("numpy", "scipy"):
-        lines.append(f"{dist}=={importlib.metadata.version(dist)}")
-    return "\n".join(lines) + "\n"
+    return "\n".join(RUN_TIME_REQUIREMENTS) + "\n"
 
 
 def _forget_modules(stage, *names):

@@ -158,8 +158,8 @@ def outputs(model):
     state_only = ()
     out += [
         FmuVariable("travel", "output", "continuous", "m", "wheel travel: wheel-centre Z relative to "
-                    "design, chassis frame (positive bump); min and max are the reach of the tables",
-                    min=model.travel[0], max=model.travel[1], depends_on=state_only),
+                    f"design, chassis frame (positive bump); the tables reach {model.travel[0]:+.6g} "
+                    f"to {model.travel[1]:+.6g} m", depends_on=state_only),
         FmuVariable("travel_rate", "output", "continuous", "m/s", "rate of wheel travel", depends_on=state_only),
         FmuVariable("travel_acc", "output", "continuous", "m/s2", "acceleration of wheel travel",
                     depends_on=all_inputs),
@@ -174,7 +174,7 @@ def outputs(model):
         FmuVariable("toe", "output", "continuous", "rad", "toe angle (positive: toe-in, wheel front "
                     "pointing inboard)", display_unit="deg", depends_on=state_only),
         FmuVariable("tyre.force.z", "output", "continuous", "N", "vertical tyre force from the road "
-                    "on the wheel (>= 0: lifts off)", min=0.0, depends_on=all_inputs),
+                    "on the wheel (>= 0: lifts off)", depends_on=all_inputs),
         FmuVariable("tyre.deflection", "output", "continuous", "m", "tyre penetration into the road "
                     "(negative: in the air)", depends_on=("road.z", "chassis.heave.z")),
     ]
@@ -183,14 +183,14 @@ def outputs(model):
                             f"force of spring element '{name}' incl. stops (positive pushing its ends apart)",
                             depends_on=state_only),
                 FmuVariable(f"{name}.length", "output", "continuous", "m", f"length of spring element '{name}'",
-                            min=0.0, depends_on=state_only),
+                            depends_on=state_only),
                 FmuVariable(f"{name}.motion_ratio", "output", "continuous", "1",
                             f"motion ratio of spring element '{name}': its compression per unit wheel travel", depends_on=state_only)]
     for name in model.dampers:
         out += [FmuVariable(f"{name}.force", "output", "continuous", "N",
                             f"force of damper element '{name}' (positive pushing its ends apart)", depends_on=state_only),
                 FmuVariable(f"{name}.length", "output", "continuous", "m", f"length of damper element '{name}'",
-                            min=0.0, depends_on=state_only),
+                            depends_on=state_only),
                 FmuVariable(f"{name}.velocity", "output", "continuous", "m/s",
                             f"extension rate of damper element '{name}'", depends_on=state_only)]
     return out

@@ -22,7 +22,7 @@ from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
 from . import interface
 
-MODEL_FILE = "model.toml"
+MODEL_FILE = "model.json"  # the parsed model file (model.toml beside it is for people)
 TABLES_FILE = "tables.npz"
 VARIANT_FILE = "variant.json"
 STATE_FORMAT = 1  # version of the JSON the FMU state serializes to
@@ -57,7 +57,7 @@ class SuspensionSlave(Fmi2Slave):
         core = self.core
         folder = Path(self.resources)
         # The build checked the equations and solved the tables: only the data checks here.
-        self.base_model = core.model.load_model(folder / MODEL_FILE, check_equations=False)
+        self.base_model = core.model.load_model_json(folder / MODEL_FILE, check_equations=False)
         variant = json.loads((folder / VARIANT_FILE).read_text())
         if variant.get("mirror"):  # a right-hand corner built from left-hand data
             self.base_model = core.model.mirror(self.base_model, name=variant["name"])

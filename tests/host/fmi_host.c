@@ -44,11 +44,12 @@
  *   lines and lines starting with '#' are ignored; every other line is a call, numbered from 0.
  *   Value references: unsigned decimal (0..4294967295). Reals: anything strtod reads, as
  *   written by "%.17g" or Python's repr, including nan, inf, -inf. Integers: decimal (int32).
- *   Tokens for strings (names, GUIDs, string values, categories): "-" is NULL, "\"\"" (two
+ *   Tokens for strings (names, GUIDs, string values, categories): - is NULL, "" (two
  *   double quotes) the empty string, anything else the text with %XX hex escapes decoded.
  *   One instance at a time: `instantiate` makes it; after `free_instance` the sequence may
  *   instantiate again. Calls that need an instance while there is none (before the first
- *   instantiate, after a NULL one, after free_instance) are not made: "skipped".
+ *   instantiate, after a NULL one, after free_instance) are not made: "skipped"; so is an
+ *   instantiate while there is one.
  *
  *     instantiate NAME TYPE GUID LOGGER  fmi2Instantiate(NAME, TYPE (0 ModelExchange,
  *                                        1 CoSimulation), GUID, "file://<abs FMU_DIR>/resources"
@@ -93,7 +94,8 @@
  *   "nan", whatever its sign); integers and booleans decimal; strings as tokens (see above;
  *   bytes <= ' ', >= 0x7f, '%' and '"' escaped). get_state, free_state and deserialize print
  *   the slot afterwards ("ptr" or "null", whatever the status); serialize prints the size
- *   (after the size query succeeded; the status is then the serialize call's).
+ *   (after the size query succeeded; the status is then the serialize call's; a size above
+ *   1 GiB is not allocated: result "toolarge" and the size).
  *   After the last call the live instance (if any) is freed and "end" is printed.
  *   stderr: "TIME <index> <seconds>" (wall time of the FMI call(s) of that line), the log
  *   messages as above.

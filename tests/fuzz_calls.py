@@ -33,7 +33,6 @@ from pathlib import Path
 
 STATUS_NAMES = ("fmi2OK", "fmi2Warning", "fmi2Discard", "fmi2Error", "fmi2Fatal", "fmi2Pending")
 SLOTS = 8  # FMU-state slots and blobs
-ROOT = Path(__file__).resolve().parents[1]
 DRIVER = Path(__file__).resolve()
 
 # Calls that need no instance (every other one is "skipped" while there is none).

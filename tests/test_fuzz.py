@@ -14,7 +14,8 @@ Properties:
      (wall time of each call, measured inside the child) and no process longer than its
      timeout, PROCESS_TIMEOUT_BASE + PROCESS_TIMEOUT_PER_CALL x calls = 30 s + 0.5 s per call
      (then it is killed);
-  2. no fmi2OK (or fmi2Warning) fmi2GetReal result carries a non-finite value;
+  2. no fmi2OK (or fmi2Warning) fmi2GetReal (or fmi2GetRealStatus) result carries a non-finite
+     value;
   3. a refused call (fmi2Error) changes nothing: the sequence with every refused call removed
      gives the same transcript (statuses and values, bit for bit) for every other call
      (fmi2Get*Status excepted);
@@ -40,6 +41,9 @@ FUZZ_FMUS=a.fmu,b.fmu (fuzz these built FMUs instead of building FUZZ_MODELS). T
 (derandomize), there is no example database. `./run fuzz` runs 500 examples of each test on all
 three models.
 
+test_known_hostile_sequences replays fixed sequences (the crashes and policy cases found so far)
+through the same checks as test_hostile_master_sequences.
+
 A failure message shows the shrunk sequence, numbered as the transcripts are, and the lines
 that differ. A memory error does not always crash (address-space randomisation): hypothesis
 then reports a FlakyFailure, whose message still holds the sequence. Replay one by hand:
@@ -53,7 +57,6 @@ import os
 import shutil
 import subprocess
 import sys
-import zipfile
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -540,17 +543,31 @@ class Gen:
             options = [o for o in options if o != "free"]
         getattr(self, self.pick(options))()
 
-    def walk(self, n_actions):
-        for _ in range(n_actions):
-            self.action()
+    def walk(self, max_actions, menu=None, stop_one_in=20):
+        """Up to max_actions actions, each with its continue flag one span of choices (the
+        shrinker deletes an action whole; a flag shrunk to 0 ends the walk there)."""
+        for _ in range(max_actions):
+            if not self.draw(_next_action(self, menu, stop_one_in)):
+                break
         return self.lines
 
 
 @st.composite
-def sequences(draw, model, max_actions=40):
+def _next_action(draw, gen, menu, stop_one_in):
+    if draw(st.integers(0, stop_one_in - 1)) == 0:
+        return False
+    outer, gen.draw = gen.draw, draw
+    try:
+        gen.action(menu)
+    finally:
+        gen.draw = outer
+    return True
+
+
+@st.composite
+def sequences(draw, model, max_actions=60):
     """Mostly plausible sequences with mutations (property 1, 2, 3, 6, 7, 8)."""
-    gen = Gen(draw, model)
-    return gen.walk(draw(st.integers(1, max_actions)))
+    return Gen(draw, model).walk(max_actions, stop_one_in=30)
 
 
 @st.composite
@@ -560,11 +577,11 @@ def reset_cases(draw, model, max_actions=25):
     first = Gen(draw, model, slots=range(4), blobs=range(4), allow_free=False,
                 allow_bad_instantiate=False)
     first.instantiate()
-    prefix = first.walk(draw(st.integers(0, max_actions)))
+    prefix = first.walk(max_actions)
     second = Gen(draw, model, slots=range(4, 8), blobs=range(4, 8), allow_free=False,
                  allow_bad_instantiate=False)
     second.instantiate()
-    suffix = second.walk(draw(st.integers(1, max_actions)))[1:]
+    suffix = second.walk(max_actions)[1:] or ["get_real 1 0"]
     return prefix, suffix
 
 
@@ -575,22 +592,21 @@ def restore_cases(draw, model):
     gen = Gen(draw, model, slots=[0], blobs=[0], allow_free=False, allow_bad_instantiate=False,
               allow_huge=False, rebuilds=False)
     gen.instantiate()
-    for _ in range(draw(st.integers(0, 3))):
-        gen.action(["setup", "start_values"])
+    gen.walk(3, ["setup", "start_values"], stop_one_in=2)
     gen.enter_init()
     if draw(st.booleans()):
         gen.start_values()
     gen.exit_init()
-    for _ in range(draw(st.integers(0, 12))):
-        gen.action(["step", "set_inputs_step", "set_tunable", "get_outputs", "bad_value"])
+    gen.walk(12, ["step", "set_inputs_step", "set_tunable", "get_outputs", "bad_value"],
+             stop_one_in=6)
     gen.emit("get_state 0")
     t0 = gen.t
     x = Gen(draw, model, allow_free=False, allow_huge=False, rebuilds=False)
     x.phase, x.t, x.start, x.stop, x.max_step = "S", t0, gen.start, gen.stop, gen.max_step
-    for _ in range(draw(st.integers(1, 12))):
-        x.action(["step", "set_inputs_step", "get_outputs", "set_inputs", "get_some",
-                  "set_tunable", "bad_value", "bad_vr", "wrong_type", "wrong_time", "bad_step",
-                  "set_output", "fixed_after_init"])
+    x.step()
+    x.walk(11, ["step", "set_inputs_step", "get_outputs", "set_inputs", "get_some", "set_tunable",
+                "bad_value", "bad_vr", "wrong_type", "wrong_time", "bad_step", "set_output",
+                "fixed_after_init"], stop_one_in=6)
     x.get_outputs()
     segment = x.lines
     lines = list(gen.lines)
@@ -604,8 +620,7 @@ def restore_cases(draw, model):
     between = Gen(draw, model, allow_free=False, allow_huge=False, rebuilds=False)
     between.phase, between.t = "S", x.t
     between.set_tunable(other=True)
-    for _ in range(draw(st.integers(0, 3))):
-        between.action(["set_tunable", "step", "set_inputs_step", "set_inputs"])
+    between.walk(3, ["set_tunable", "step", "set_inputs_step", "set_inputs"], stop_one_in=2)
     lines += between.lines
     lines.append("set_state 0")
     put_x()
@@ -627,8 +642,9 @@ def fuzz_work(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def fuzz_fmus(fuzz_work):
-    """name -> Model: each FUZZ_MODELS model built by build_fmu.py in a child process (this
-    process never imports the project's packages, as a host would not), unzipped."""
+    """name -> Model: each FUZZ_MODELS model built once by build_fmu.py in a child process (as
+    tests/test_fmu.py's modified_core_fmu: the build's imports and sys.path changes stay out of
+    this process), unzipped; or the FUZZ_FMUS files, unzipped."""
     result = {}
     for fmu_file in PREBUILT:
         result[fmu_file.stem] = Model(unpack(fmu_file, fuzz_work / "unzipped" / fmu_file.stem))
@@ -996,30 +1012,26 @@ def assert_refusals_change_nothing(run_fn, model, lines, original):
     (shadow,) = run_fn(model, ("c", shadow_lines))
     assert_survived(shadow_lines, shadow)
     kept = [original.entries[k] for k in keep]
-    pairs = [(a, b) for a, b in zip(kept, shadow.entries) if a.call not in STATUS_CALLS]
-    diff = []
-    for a, b in pairs:
-        if a.text != b.text:
+    diff, where = [], set()
+    for a, b in zip(kept, shadow.entries):
+        if a.call not in STATUS_CALLS and a.text != b.text:
             diff.append(f"  with the refused calls    call {a.index}: {a.text}\n"
                         f"  shadow without them       call {a.index}: {b.text}")
+            where.add(a.index)
     if len(kept) != len(shadow.entries):
         diff.append(f"  {len(kept)} calls kept, the shadow printed {len(shadow.entries)}")
     refused = [e.index for e in original.entries if e.refused]
-    first = {int(d.split("call ")[1].split(":")[0]) for d in diff[:1] if "call " in d}
+    more = [f"  ... {len(diff) - 8} more"] if len(diff) > 8 else []
     assert not diff, report(
         "property 3: a refused call changed something (the same sequence without the refused "
-        f"calls {refused} gives other results)", lines,
-        "\n".join(diff[:8] + ([f"  ... {len(diff) - 8} more"] if len(diff) > 8 else [])),
-        set(refused) | first)
+        f"calls {refused} gives other results)", lines, "\n".join(diff[:8] + more),
+        set(refused) | set(sorted(where)[:1]))
 
 
 # -- the tests ------------------------------------------------------------------------------------
 
-@FUZZ_SETTINGS
-@given(data=st.data())
-def test_hostile_master_sequences(model, runner, data):
-    """Properties 1, 2, 3, 6, 7 and 8 on one random sequence (both hosts, then the shadow)."""
-    lines = data.draw(sequences(model), label="sequence")
+def check_sequence(model, runner, lines):
+    """Properties 1, 2, 3, 6, 7 and 8 on one sequence (both hosts, then the shadow)."""
     fm, ch = runner(model, ("fmpy", lines), ("c", lines))
     assert_survived(lines, fm, ch)
     assert_statuses(lines, fm, ch)
@@ -1030,6 +1042,51 @@ def test_hostile_master_sequences(model, runner, data):
     assert not violations, report("property 8: the FMU did not do what the policy says", lines,
                                   "\n".join(v for _, v in violations[:8]),
                                   {k for k, _ in violations[:8]})
+
+
+@FUZZ_SETTINGS
+@given(data=st.data())
+def test_hostile_master_sequences(model, runner, data):
+    """Properties 1, 2, 3, 6, 7 and 8 on random sequences."""
+    check_sequence(model, runner, data.draw(sequences(model), label="sequence"))
+
+
+def _known(m):
+    out, road, start = m.outputs[0].vr, m.by_name["road.z"].vr, "instantiate fuzz 1 GUID 1"
+    ready = [start, "enter_init", "exit_init"]
+    return {
+        # pythonfmu 0.7.0: two Python exceptions, then any call crashed (SIGSEGV)
+        "two_get_boolean_then_step": ready + [f"get_boolean 1 {out}", f"get_boolean 1 {out}",
+                                              "do_step 0.0 0.001 1", f"get_real 1 {out}"],
+        "null_instance_name": ["instantiate - 1 GUID 1", start, f"get_real 1 {out}"],
+        "empty_name_no_logger_wrong_guid": [
+            'instantiate "" 1 GUID 1', "instantiate fuzz 1 GUID 0", "instantiate fuzz 0 GUID 1",
+            "instantiate fuzz 1 {00000000-0000-0000-0000-000000000000} 1", start],
+        "value_reference_n": ready + [f"set_real 2 {road} 0.01 {m.n} 0.0", f"get_real 2 {out} {m.n}",
+                                      f"set_real 1 {m.n} 0.0", "do_step 0.0 0.001 1",
+                                      f"get_real 1 {out}"],
+        "serialize_empty_slot": ready + ["serialize 1 0", "set_state 1", "deserialize 2 3",
+                                         "do_step 0.0 0.001 1", f"get_real 1 {out}"],
+        "free_state_sets_null": ready + ["get_state 0", "free_state 0", "set_state 0"],
+        "nan_time_and_step": ready + ["do_step nan 0.001 1", "do_step 0.0 nan 1",
+                                      "do_step 0.0 1e300 1", f"get_real 1 {out}"],
+        "get_real_before_init": [start, f"get_real 1 {out}", "enter_init", f"get_real 1 {out}"],
+        "nan_input_then_step": ready + [f"set_real 1 {road} nan", "do_step 0.0 0.001 1",
+                                        f"get_real 1 {out}"],
+    }
+
+
+KNOWN = ["two_get_boolean_then_step", "null_instance_name", "empty_name_no_logger_wrong_guid",
+         "value_reference_n", "serialize_empty_slot", "free_state_sets_null", "nan_time_and_step",
+         "get_real_before_init", "nan_input_then_step"]
+
+
+@pytest.mark.parametrize("case", KNOWN)
+def test_known_hostile_sequences(model, runner, case):
+    """Fixed sequences (crashes and policy cases found before): the checks of the random test."""
+    cases = _known(model)
+    assert sorted(cases) == sorted(KNOWN)
+    check_sequence(model, runner, cases[case])
 
 
 @FUZZ_SETTINGS

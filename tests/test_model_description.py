@@ -1,9 +1,11 @@
-"""Completing pythonfmu's modelDescription.xml, and reproducible FMU archives.
+"""Writing the model description (from the variable list, or completing pythonfmu's), and
+reproducible FMU archives.
 
 Builds a tiny throwaway pythonfmu FMU in a temporary folder, completes its model description
 with `model_description.complete`, re-zips it with `packaging.write_reproducible_zip` and
 checks the result with fmpy: validation, the metadata fmpy reads, byte-identical rebuilds, the
-GUID, and that the FMU still simulates.
+GUID, and that the FMU still simulates. `model_description.describe` (what the build uses: no
+pythonfmu XML to start from) must write the same description from the variables alone.
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ from fmpy import read_model_description, simulate_fmu
 from fmpy.validation import validate_fmu
 from pythonfmu import FmuBuilder
 
-from suspension_fmu.model_description import UNITS, complete, guid_for
+from suspension_fmu.fmi2slave import LOG_CATEGORIES
+from suspension_fmu.model_description import UNITS, complete, describe, guid_for
 from suspension_fmu.packaging import MODEL_DESCRIPTION, rewrite_model_description, write_reproducible_zip
 from suspension_fmu.variables import FmuVariable
 
@@ -342,3 +345,83 @@ def test_bad_capability_and_experiment_raise_value_error(raw_fmu):
         complete(xml, VARIABLES, **{**COMPLETE_KWARGS, "capabilities": {"canFly": True}})
     with pytest.raises(ValueError, match="stepsize"):
         complete(xml, VARIABLES, **{**COMPLETE_KWARGS, "default_experiment": {"stepsize": 1e-3}})
+
+
+# --- describe: the same description from the variables alone ----------------------------------
+
+#: What pythonfmu's builder writes into CoSimulation by default (its FMI2_MODEL_OPTIONS, plus
+#: canNotUseMemoryManagementFunctions), overridden by COMPLETE_KWARGS' capabilities.
+PYTHONFMU_FLAGS = {
+    "needsExecutionTool": True,
+    "canHandleVariableCommunicationStepSize": True,
+    "canInterpolateInputs": False,
+    "canBeInstantiatedOnlyOncePerProcess": False,
+    "canNotUseMemoryManagementFunctions": True,
+    "canGetAndSetFMUstate": False,
+    "canSerializeFMUstate": False,
+}
+
+DESCRIBE_KWARGS = dict(
+    COMPLETE_KWARGS, model_identifier="MdTestTinySlave", log_categories=LOG_CATEGORIES,
+    capabilities={**PYTHONFMU_FLAGS, **COMPLETE_KWARGS["capabilities"]},
+)
+
+
+def test_describe_writes_what_complete_writes_from_pythonfmus_xml(raw_fmu):
+    """Byte for byte: pythonfmu's XML adds nothing the variables do not say (its log
+    categories are fmi2slave.LOG_CATEGORIES, its flags PYTHONFMU_FLAGS)."""
+    assert describe(VARIABLES, **DESCRIBE_KWARGS) == complete(_raw_xml(raw_fmu), VARIABLES, **COMPLETE_KWARGS)
+    guid = {"guid": None}
+    assert describe(VARIABLES, **{**DESCRIBE_KWARGS, **guid}) == \
+        complete(_raw_xml(raw_fmu), VARIABLES, **{**COMPLETE_KWARGS, **guid})
+
+
+def test_describe_numbers_the_variables_in_order_and_validates(tmp_path):
+    folder = tmp_path / "fmu"
+    folder.mkdir()
+    (folder / MODEL_DESCRIPTION).write_bytes(describe(VARIABLES, **DESCRIBE_KWARGS))
+    write_reproducible_zip(folder, tmp_path / "described.fmu")
+    md = read_model_description(str(tmp_path / "described.fmu"))
+    assert [(v.name, v.valueReference) for v in md.modelVariables] == \
+        [(v.name, i) for i, v in enumerate(VARIABLES)]
+    assert md.coSimulation.modelIdentifier == "MdTestTinySlave"
+    assert validate_fmu(str(tmp_path / "described.fmu")) == []
+
+
+def test_describe_leaves_out_flags_not_given():
+    root = ElementTree.fromstring(describe(VARIABLES, **{**DESCRIBE_KWARGS, "capabilities": None,
+                                                         "log_categories": None}))
+    assert root.find("CoSimulation").attrib == {"modelIdentifier": "MdTestTinySlave"}
+    assert root.find("LogCategories") is None
+
+
+#: The BAD_INPUTS that are about the variables themselves, not about pythonfmu's XML.
+DESCRIBE_BAD_INPUTS = sorted(set(BAD_INPUTS) - {
+    "not in the xml", "causality differs from pythonfmu's", "start differs from the slave's",
+    "real without metadata"})
+
+
+@pytest.mark.parametrize("case", DESCRIBE_BAD_INPUTS)
+def test_describe_rejects_the_same_bad_inputs(case):
+    variables, expected = BAD_INPUTS[case]
+    with pytest.raises(ValueError, match=expected.replace("?", r"\?")):
+        describe(variables, **DESCRIBE_KWARGS)
+
+
+@pytest.mark.parametrize("change, expected", [
+    ({"model_identifier": "two words"}, "model_identifier"),
+    ({"model_identifier": ""}, "model_identifier"),
+    ({"log_categories": {"logAll": "bell \x07"}}, "control character"),
+    ({"capabilities": {"canFly": True}}, "canFly"),
+    ({"default_experiment": {"stepsize": 1e-3}}, "stepsize"),
+], ids=["blank in identifier", "empty identifier", "control character", "unknown flag", "unknown experiment key"])
+def test_describe_rejects_bad_arguments(change, expected):
+    with pytest.raises(ValueError, match=expected):
+        describe(VARIABLES, **{**DESCRIBE_KWARGS, **change})
+
+
+def test_describe_rejects_twice_the_same_name_and_non_variables():
+    with pytest.raises(ValueError, match="'k'"):
+        describe(VARIABLES + (VARIABLES[0],), **DESCRIBE_KWARGS)
+    with pytest.raises(ValueError, match="FmuVariable"):
+        describe(VARIABLES + ("k2",), **DESCRIBE_KWARGS)

@@ -160,8 +160,10 @@ def test_install_shim_layout(work):
         assert not any(s.startswith("Py") for s in exported)
     env = (fmu.dir / "resources" / ENV_FILE_NAME).read_text().splitlines()
     assert f"real_binary=binaries/linux64/{fmu.id}_pythonfmu.so" in env
+    assert "format=2" in env
+    assert f"executable={sys.executable}" in env  # the second Python the shim tries
     assert any(line.startswith("libpython=") for line in env)
-    assert any(line.startswith("site=") for line in env)
+    assert not any(line.startswith(("path=", "site=", "home=")) for line in env)  # format 1
 
 
 def test_install_shim_is_reproducible(work, tmp_path):
@@ -185,6 +187,8 @@ def test_install_shim_without_compiler(work, tmp_path, monkeypatch):
 
 
 def test_install_shim_without_libpython(work, tmp_path, monkeypatch):
+    """A build interpreter without a shared libpython is no obstacle: it is only one of the
+    Pythons the shim tries on the target (it says so then, see tests/test_hosts.py)."""
     import suspension_fmu.native as native
 
     copy = tmp_path / "copy"
@@ -192,7 +196,10 @@ def test_install_shim_without_libpython(work, tmp_path, monkeypatch):
     monkeypatch.setattr(native.sysconfig, "get_config_var", lambda name: None)
     monkeypatch.setattr(native.sys, "base_prefix", str(tmp_path / "nowhere"))
     with pytest.raises(RuntimeError, match="no shared libpython"):
-        install_shim(copy, work["fmus"]["A"].id, **shim_interface(copy))
+        native.find_libpython()
+    install_shim(copy, work["fmus"]["A"].id, **shim_interface(copy))
+    env = (copy / "resources" / ENV_FILE_NAME).read_text().splitlines()
+    assert "libpython=" in env
 
 
 @pytest.mark.parametrize("keep_loaded", [False, True], ids=["dlclose", "no-dlclose"])
@@ -310,17 +317,25 @@ def test_two_fmus_two_instances_in_fmpy(work):
     assert y == [fmpy_result(a)[-1, 1]] * 2 + [fmpy_result(b)[-1, 1]]
 
 
-def test_missing_module_gives_clear_message_and_null(work, tmp_path):
+def test_missing_module_gives_clear_message_and_broken_instance(work, tmp_path):
+    """A slave that cannot be imported: fmi2Instantiate logs why and returns a Broken instance
+    (not NULL: masters that do not check for NULL stay alive), whose every call is fmi2Error
+    with the same reason."""
     fmu = work["fmus"]["A"]
     broken = tmp_path / "broken"
     shutil.copytree(fmu.dir, broken)
     script = broken / "resources" / f"{SLAVES['A'][1]}.py"
     script.write_text("import missing_module_h1_xyz.sub\n" + script.read_text())
     proc = run_host(work, Fmu(broken, fmu.id), tmp_path / "out.csv", options=["-o", str(VR_Y)])
-    assert proc.returncode == 2, proc.stderr  # a clean NULL, not a crash
-    assert "Python module 'missing_module_h1_xyz' cannot be imported" in proc.stderr
+    assert proc.returncode == 2, proc.stderr  # an fmi2Error, not a crash
+    assert "LOG inst0 fmi2Error [logStatusError] fmi2Instantiate: Python module " \
+        "'missing_module_h1_xyz' cannot be imported" in proc.stderr
     assert "-m pip install missing_module_h1_xyz " in proc.stderr
-    assert "CALL fmi2Instantiate inst0 returned NULL" in proc.stderr
+    assert "CALL fmi2Instantiate inst0 returned NULL" not in proc.stderr
+    assert ("fmi2SetupExperiment refused: this instance could not start: Python module "
+            "'missing_module_h1_xyz' cannot be imported") in proc.stderr
+    assert "CALL fmi2SetupExperiment inst0 returned fmi2Error" in proc.stderr
+    assert "fmi_host: done, exit status 2" in proc.stderr
 
 
 # -- Regression: pythonfmu 0.7.0 drops a reference to the slave module's __dict__ ---------------

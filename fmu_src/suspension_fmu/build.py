@@ -2,21 +2,38 @@
 
 Steps: solve the kinematic tables; copy the core and the adapter under names unique to this
 build (so FMUs of different models or versions never share a Python module in one process);
-generate the slave script; let pythonfmu package it; complete the model description; put the
-native shim in front of pythonfmu's binary; zip reproducibly.
+generate the slave script; copy pythonfmu's binaries; write the model description from the
+variable list; put the native shim in front of the linux64 binary; zip reproducibly.
+
+pythonfmu is a build dependency for its binaries only. Its builder (FmuBuilder) is not used: it
+needs a subclass of pythonfmu's Fmi2Slave and imports the slave script into the building
+process. This build never imports the script, and the FMU's slave derives from its own
+`fmi2slave.Fmi2Slave`, so at run time the FMU needs Python and numpy, not pythonfmu.
+
+The FMU's files (what pythonfmu's builder would write, less its vendored copy of pythonfmu,
+plus the shim's):
+
+    modelDescription.xml                      model_description.describe
+    binaries/linux64/<id>.so                  the native shim (native.install_shim)
+    binaries/linux64/<id>_pythonfmu.so        pythonfmu's linux64 binary, renamed
+    binaries/win64/<id>.dll                   pythonfmu's win64 binary
+    resources/slavemodule.txt                 the script's module name (read by the binary)
+    resources/<id>_<tag>.py                   the generated slave script (SCRIPT)
+    resources/suspension_<tag>/               the dynamics core
+    resources/suspension_fmu_<tag>/           the adapter (ADAPTER_FILES)
+    resources/model.json, model.toml          the model file: parsed (read at run time), as written
+    resources/variant.json, tables.npz        mirroring, the kinematic tables
+    resources/requirements.txt                RUN_TIME_REQUIREMENTS
+    resources/python_env.txt, fmu_interface.txt   for the shim (native.install_shim)
 """
 
 import hashlib
 import importlib.metadata
+import importlib.util
 import json
 import shutil
-import sys
 import tempfile
-import zipfile
 from pathlib import Path
-
-import pythonfmu
-from pythonfmu import FmuBuilder
 
 import suspension
 from suspension.corner import INPUTS
@@ -25,8 +42,9 @@ from suspension.model import load_model, mirror, model_to_json
 from suspension.tables import Nodes
 
 from . import interface, model_description, native, packaging
+from .fmi2slave import LOG_CATEGORIES
 
-ADAPTER_FILES = ("__init__.py", "slave.py", "interface.py", "variables.py")
+ADAPTER_FILES = ("__init__.py", "fmi2slave.py", "slave.py", "interface.py", "variables.py")
 DEFAULT_EXPERIMENT = {"startTime": 0.0, "stopTime": 1.0, "stepSize": 1e-3, "tolerance": 1e-6}
 CAPABILITIES = {
     "canHandleVariableCommunicationStepSize": True,
@@ -35,19 +53,52 @@ CAPABILITIES = {
     "canInterpolateInputs": False,
     "needsExecutionTool": False,
     "canBeInstantiatedOnlyOncePerProcess": False,
+    "canNotUseMemoryManagementFunctions": True,  # pythonfmu's binary allocates on its own
 }
 CORE_DIR = Path(suspension.__file__).parent
 ADAPTER_DIR = Path(__file__).parent
 
+#: pythonfmu's binaries an FMU carries: (platform folder, file extension). pythonfmu ships them
+#: in its package as resources/binaries/<platform>/<one library>; its builder copies each to
+#: binaries/<platform>/<modelIdentifier><extension>.
+PYTHONFMU_BINARIES = (("linux64", ".so"), ("win64", ".dll"))
+
+
+def pythonfmu_version():
+    """The installed pythonfmu's version (without importing it)."""
+    return importlib.metadata.version("pythonfmu")
+
+
+def pythonfmu_binaries():
+    """[(platform, path)] of the installed pythonfmu's binaries, one per PYTHONFMU_BINARIES entry.
+
+    Raises RuntimeError if pythonfmu is not installed or lacks one of them.
+    """
+    spec = importlib.util.find_spec("pythonfmu")
+    if spec is None or not spec.submodule_search_locations:
+        raise RuntimeError("pythonfmu is not installed: the build takes the FMU's binaries from it "
+                           "(pip install pythonfmu)")
+    root = Path(list(spec.submodule_search_locations)[0]) / "resources" / "binaries"
+    found = []
+    for platform, extension in PYTHONFMU_BINARIES:
+        files = sorted((root / platform).glob(f"*{extension}"))
+        if len(files) != 1:
+            raise RuntimeError(f"pythonfmu {pythonfmu_version()}: expected one {extension} binary in "
+                               f"{root / platform}, found {[f.name for f in files]}")
+        found.append((platform, files[0]))
+    return found
+
 
 def sources_digest(model_path, variant=b""):
-    """Hash of everything that makes the FMU: model file, variant, core and adapter code, versions."""
+    """Hash of everything that makes the FMU: model file, variant, core and adapter code,
+    pythonfmu's version and binaries."""
     h = hashlib.sha256()
     parts = [Path(model_path).read_bytes(), variant]
     parts += [p.read_bytes() for p in sorted(CORE_DIR.glob("*.py"))]
     parts += [(ADAPTER_DIR / f).read_bytes() for f in ADAPTER_FILES]
     parts += [p.read_bytes() for p in sorted((ADAPTER_DIR / "native").glob("*"))]
-    parts.append(pythonfmu.__version__.encode())
+    parts.append(pythonfmu_version().encode())
+    parts += [path.read_bytes() for _, path in pythonfmu_binaries()]
     for part in parts:
         h.update(len(part).to_bytes(8, "little"))
         h.update(part)
@@ -56,14 +107,12 @@ def sources_digest(model_path, variant=b""):
 
 SCRIPT = '''"""Slave of FMU {name} (build {tag}), generated by build_fmu.py: do not edit."""
 
-from pythonfmu import Fmi2Slave
-
 import {core} as core
 from {core} import corner, forces, mechanism, model, tables  # noqa: F401 (submodules used via core)
 from {adapter}.slave import SuspensionSlave
 
 
-class {name}(SuspensionSlave, Fmi2Slave):
+class {name}(SuspensionSlave):
     """{description}"""
 
     core = core
@@ -75,6 +124,7 @@ def build_fmu(model_path, dist, progress=print, mirrored=False):
 
     `mirrored` builds the right-hand corner of a left-hand model file as `<name>_right.fmu`
     (the FMU carries the left data and a variant.json that tells the slave to mirror it).
+    The slave script is written, never imported: building in a process that runs FMUs is safe.
     """
     model_path = Path(model_path)
     model = load_model(model_path)
@@ -87,48 +137,47 @@ def build_fmu(model_path, dist, progress=print, mirrored=False):
     digest = sources_digest(model_path, variant_text.encode())
     tag = digest[:10]
     core_name, adapter_name = f"suspension_{tag}", f"suspension_fmu_{tag}"
+    identifier = model.name  # the co-simulation modelIdentifier: names the binaries
+    version = pythonfmu_version()
     dist = Path(dist)
     dist.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="suspension_build_") as tmp:
-        tmp = Path(tmp)
-        stage = tmp / "stage"
-        stage.mkdir()
+        fmu = Path(tmp) / "fmu"
+        resources = fmu / "resources"
+        resources.mkdir(parents=True)
         progress(f"{model.name}: solving kinematic tables")
         nodes = Nodes.solve(Mechanism(model))
-        nodes.save(stage / "tables.npz")
-        shutil.copy(model_path, stage / "model.toml")  # for people: the data as written
+        nodes.save(resources / "tables.npz")
+        shutil.copy(model_path, resources / "model.toml")  # for people: the data as written
         # for the FMU: the parsed file, read at run time without a TOML reader (Python < 3.11)
-        (stage / "model.json").write_text(model_to_json(model_path, source_file=model_path.name))
-        (stage / "variant.json").write_text(variant_text + "\n")
-        _copy_package(CORE_DIR, stage / core_name, [p.name for p in CORE_DIR.glob("*.py")])
-        _copy_package(ADAPTER_DIR, stage / adapter_name, ADAPTER_FILES)
-        (stage / "requirements.txt").write_text(_requirements())
-        script = stage / f"{model.name}_{tag}.py"
-        script.write_text(SCRIPT.format(name=model.name, tag=tag, core=core_name, adapter=adapter_name,
-                                        description=model.description.replace('"""', "'''")))
-        progress(f"{model.name}: packaging with pythonfmu {pythonfmu.__version__}")
-        raw = FmuBuilder.build_FMU(script, dest=tmp / "raw",
-                                   project_files=[stage / core_name, stage / adapter_name,
-                                                  stage / "model.toml", stage / "model.json",
-                                                  stage / "variant.json",
-                                                  stage / "tables.npz", stage / "requirements.txt"])
-        _forget_modules(stage, core_name, adapter_name, script.stem)
-        unpacked = tmp / "fmu"
-        with zipfile.ZipFile(raw) as z:
-            z.extractall(unpacked)
-        xml = (unpacked / "modelDescription.xml").read_bytes()
+        (resources / "model.json").write_text(model_to_json(model_path, source_file=model_path.name))
+        (resources / "variant.json").write_text(variant_text + "\n")
+        _copy_package(CORE_DIR, resources / core_name, [p.name for p in CORE_DIR.glob("*.py")])
+        _copy_package(ADAPTER_DIR, resources / adapter_name, ADAPTER_FILES)
+        (resources / "requirements.txt").write_text(_requirements())
+        script = f"{identifier}_{tag}"
+        (resources / f"{script}.py").write_text(SCRIPT.format(
+            name=model.name, tag=tag, core=core_name, adapter=adapter_name,
+            description=model.description.replace('"""', "'''")))
+        # pythonfmu's binary imports this module (no line end: pythonfmu's builder writes none)
+        (resources / "slavemodule.txt").write_text(script)
+        progress(f"{model.name}: binaries of pythonfmu {version}")
+        for platform, binary in pythonfmu_binaries():
+            (fmu / "binaries" / platform).mkdir(parents=True)
+            shutil.copyfile(binary, fmu / "binaries" / platform / f"{identifier}{binary.suffix}")
         variables = interface.variables(model, INPUTS)
         guid = model_description.guid_for(digest.encode())
-        completed = model_description.complete(
-            xml, variables, model_name=model.name, description=model.description,
-            guid=guid, default_experiment=DEFAULT_EXPERIMENT,
-            generation_tool=f"suspension-fmu build_fmu.py (pythonfmu {pythonfmu.__version__})",
-            version=importlib.metadata.version("suspension-fmu"), capabilities=CAPABILITIES)
-        (unpacked / "modelDescription.xml").write_bytes(completed)
+        xml = model_description.describe(
+            variables, model_name=model.name, model_identifier=identifier,
+            description=model.description, guid=guid, default_experiment=DEFAULT_EXPERIMENT,
+            generation_tool=f"suspension-fmu build_fmu.py (pythonfmu {version})",
+            version=importlib.metadata.version("suspension-fmu"), capabilities=CAPABILITIES,
+            log_categories=LOG_CATEGORIES)
+        (fmu / packaging.MODEL_DESCRIPTION).write_bytes(xml)
         progress(f"{model.name}: compiling the native shim")
-        native.install_shim(unpacked, model.name, guid=guid, real_variables=len(variables))
+        native.install_shim(fmu, identifier, guid=guid, real_variables=len(variables))
         target = dist / f"{model.name}.fmu"
-        packaging.write_reproducible_zip(unpacked, target)
+        packaging.write_reproducible_zip(fmu, target)
     progress(f"{model.name}: wrote {target}")
     return target
 
@@ -139,20 +188,12 @@ def _copy_package(src, dest, files):
         shutil.copy(src / name, dest / name)
 
 
-# What the FMU needs where it runs (Python 3.9 or later): ranges, not the build's pins. The
-# lower numpy bound is the one tests/test_portable_core.py checks on the oldest Python; pythonfmu
-# must be the version whose binary the FMU carries (its Python API is that binary's other half).
-RUN_TIME_REQUIREMENTS = ("numpy>=1.21,<3", f"pythonfmu=={pythonfmu.__version__}")
+# What the FMU needs where it runs (Python 3.9 or later): a range, not the build's pin. The
+# lower numpy bound is the one tests/test_portable_core.py checks on the oldest Python. No
+# pythonfmu: the FMU's slave implements the Python side of pythonfmu's binary itself
+# (fmi2slave.py), and the binary is in the FMU.
+RUN_TIME_REQUIREMENTS = ("numpy>=1.21,<3",)
 
 
 def _requirements():
     return "\n".join(RUN_TIME_REQUIREMENTS) + "\n"
-
-
-def _forget_modules(stage, *names):
-    """pythonfmu imported the generated script into this process: drop it and the vendored copies."""
-    for key in list(sys.modules):
-        if key.split(".")[0] in names:
-            del sys.modules[key]
-    if str(stage) in sys.path:
-        sys.path.remove(str(stage))

@@ -1,12 +1,16 @@
-"""Turn the modelDescription.xml that pythonfmu writes into a complete FMI 2.0 model description.
+"""Write a complete FMI 2.0 co-simulation model description.
 
-pythonfmu 0.7.0 writes only names, value references, causality, variability, initial and start
-values, a random GUID and a time stamp. Its ModelStructure lists the Outputs but no
-InitialUnknowns, so ``fmpy validate`` rejects the FMU. It writes no units, declared types,
-min/max or descriptions either.
+`describe` writes it from the project's `FmuVariable` list alone: value references 0..N-1 in
+list order. This is what the build uses (it does not run pythonfmu's builder).
 
-`complete` rebuilds the description from pythonfmu's XML and the project's `FmuVariable`
-metadata, at the level of the Modelica Reference FMUs:
+`complete` does the same starting from the modelDescription.xml that pythonfmu's builder
+writes (kept for FMUs built with it: `packaging.rewrite_model_description`). pythonfmu 0.7.0
+writes only names, value references, causality, variability, initial and start values, a
+random GUID and a time stamp. Its ModelStructure lists the Outputs but no InitialUnknowns, so
+``fmpy validate`` rejects the FMU. It writes no units, declared types, min/max or descriptions
+either.
+
+Both write, at the level of the Modelica Reference FMUs:
 
 - UnitDefinitions (SI base unit exponents, display units) for every unit used,
 - TypeDefinitions: one declared type per physical quantity used,
@@ -38,6 +42,7 @@ __all__ = [
     "Unit",
     "DisplayUnit",
     "complete",
+    "describe",
     "guid_for",
 ]
 
@@ -174,6 +179,9 @@ DEFAULT_EXPERIMENT_ATTRIBUTES = ("startTime", "stopTime", "tolerance", "stepSize
 _NAME_PART = r"(?:[A-Za-z_][A-Za-z0-9_]*|'[^'\\]+')(?:\[[0-9]+(?:,[0-9]+)*\])?"
 STRUCTURED_NAME = re.compile(rf"{_NAME_PART}(?:\.{_NAME_PART})*")
 
+#: A model identifier: a C identifier (FMI 2.0, section 2.2.1; it prefixes function names).
+IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
 
 # ---------------------------------------------------------------------------------------------
 # Public API
@@ -225,7 +233,81 @@ def complete(
     Raises ValueError for inconsistent inputs; the message names the variable, the value and
     the rule broken.
     """
-    root = _parse(xml)
+    return _write(_parse(xml), variables, model_name=model_name, description=description,
+                  guid=guid, default_experiment=default_experiment,
+                  generation_tool=generation_tool, version=version, capabilities=capabilities)
+
+
+def describe(
+    variables: Sequence[FmuVariable],
+    *,
+    model_name: str,
+    model_identifier: str,
+    description: str,
+    guid: str | None,
+    default_experiment: Mapping[str, float],
+    generation_tool: str,
+    version: str,
+    capabilities: Mapping[str, bool] | None = None,
+    log_categories: Mapping[str, str] | None = None,
+) -> bytes:
+    """Return a complete, deterministic FMI 2.0 co-simulation model description of `variables`.
+
+    The variables get the value references 0..N-1 in the order given (the slave serves them
+    by that index). `model_identifier` names the binaries (binaries/<platform>/<id>.so).
+    `capabilities` sets CoSimulation flags; a flag not given is left out (FMI default: false).
+    `log_categories` maps category names to descriptions (LogCategories). The other arguments
+    are those of `complete`, with the same checks and the same output for the same content.
+    """
+    if not isinstance(model_identifier, str) or not IDENTIFIER.fullmatch(model_identifier):
+        raise ValueError(f"model_identifier={model_identifier!r}: must be a C identifier "
+                         "(it names the binaries and prefixes their FMI functions)")
+    return _write(_skeleton(variables, model_identifier, log_categories or {}), variables,
+                  model_name=model_name, description=description, guid=guid,
+                  default_experiment=default_experiment, generation_tool=generation_tool,
+                  version=version, capabilities=capabilities)
+
+
+def _skeleton(variables: Sequence[FmuVariable], model_identifier: str,
+              log_categories: Mapping[str, str]) -> ET.Element:
+    """The raw form `_write` completes: the CoSimulation element, LogCategories and one Real
+    ScalarVariable per variable with name, value reference, causality, variability and initial
+    (what `_write` otherwise reads from pythonfmu's XML; start, unit etc. come from the
+    variable itself in either case)."""
+    root = ET.Element("fmiModelDescription", {"fmiVersion": "2.0"})
+    ET.SubElement(root, "CoSimulation", {"modelIdentifier": model_identifier})
+    if log_categories:
+        categories = ET.SubElement(root, "LogCategories")
+        for name, text in log_categories.items():
+            if not (isinstance(name, str) and name and isinstance(text, str)):
+                raise ValueError(f"log_categories: {name!r}: {text!r} must be a name and a text")
+            _check_text(f"log category {name!r}", name + text)
+            ET.SubElement(categories, "Category", {"name": name, "description": text})
+    model_variables = ET.SubElement(root, "ModelVariables")
+    for vr, variable in enumerate(variables):
+        if not isinstance(variable, FmuVariable):
+            raise ValueError(f"expected FmuVariable, got {variable!r}")
+        attributes = {"name": variable.name, "valueReference": str(vr),
+                      "causality": variable.causality, "variability": variable.variability}
+        if variable.initial is not None:
+            attributes["initial"] = variable.initial
+        ET.SubElement(ET.SubElement(model_variables, "ScalarVariable", attributes), "Real")
+    return root
+
+
+def _write(
+    root: ET.Element,
+    variables: Sequence[FmuVariable],
+    *,
+    model_name: str,
+    description: str,
+    guid: str | None,
+    default_experiment: Mapping[str, float],
+    generation_tool: str,
+    version: str,
+    capabilities: Mapping[str, bool] | None,
+) -> bytes:
+    """`complete` and `describe`: merge the raw form `root` with `variables`, check, write."""
     raw_variables = _raw_scalar_variables(root)
     by_name = _index_metadata(variables, raw_variables)
     rows = [_variable_row(raw, by_name.get(raw.get("name"))) for raw in raw_variables]

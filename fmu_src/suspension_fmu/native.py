@@ -11,27 +11,42 @@ loading; fmi2_calls.c: the FMI state table and argument checks) and puts it in f
 ``binaries/linux64/<id>_pythonfmu.so``
     pythonfmu's binary, renamed, unchanged;
 ``resources/python_env.txt``
-    what the shim needs to run the FMU in a non-Python host: the libpython of the interpreter
-    that built the FMU and the ``sys.path`` of its environment (see :func:`python_environment`);
+    pythonfmu's binary, and the interpreter that built the FMU: one of the Pythons the shim
+    tries in a host that is not Python (see :func:`python_environment` and below);
 ``resources/fmu_interface.txt``
     what the shim checks calls against: the GUID (fmi2Instantiate, serialized states) and the
     number of Real variables (value references), see :func:`fmu_interface`.
 
-``binaries/win64`` is left untouched. The FMU keeps depending on the Python installation and
-virtual environment that built it (as every pythonfmu FMU does); ``python_env.txt`` records where
-they are.
+``binaries/win64`` is left untouched.
 
-The file format of ``python_env.txt`` (UTF-8, one ``key=value`` per line, ``#`` comments):
+Which Python runs the FMU (the shim, ``native/fmi2_shim.c``, says the same in more detail):
+
+- In a Python host (fmpy, libcosimpy, ...) the host's own interpreter, as it is.
+- In any other host the shim tries, in this order, and takes the first that works:
+  1. the Python executable named by the environment variable ``SUSPENSION_FMU_PYTHON``;
+  2. the interpreter that built the FMU (``executable`` below), if it still exists: a
+     convenience, never a requirement;
+  3. ``python3`` on ``PATH``.
+
+  Each is probed in a child process first (``-E``, without the host's PYTHONHOME and
+  PYTHONPATH, 10 s at most); it must be Python 3.9 or newer, have a shared libpython and
+  import numpy. The chosen one is loaded and initialised with its own ``sys.base_prefix`` as
+  home and its own ``sys.path`` (site directories and ``.pth`` files processed); the host's
+  PYTHON* variables (PYTHONHOME, PYTHONPATH, ...) are ignored by the embedded interpreter and
+  left unchanged for the host. If none works, fmi2Instantiate returns a "broken" instance that
+  answers every call with fmi2Error and the list of what was tried and why it was rejected.
+
+The file format of ``python_env.txt`` (UTF-8, one ``key=value`` per line, ``#`` comments).
+Format 2 (this version) records only the build interpreter; format 1 also recorded its
+libpython, home, ``sys.path`` and site directories, which the shim then used as the only way to
+run the FMU outside Python; they are gone (the shim asks the interpreter it runs instead):
 
 =================  ========================================================================
-``format``         ``1``
+``format``         ``2``
 ``real_binary``    pythonfmu's binary, relative to the FMU root
-``libpython``      absolute path of the shared libpython to load when the host has none
-``home``           ``sys.base_prefix`` (PYTHONHOME while the shim initialises Python)
-``executable``     ``sys.executable`` (named in the "pip install" hint for a missing module)
-``python_version`` ``platform.python_version()``
-``path``           repeated: ``sys.path`` entries of the interpreter, in order
-``site``           repeated: site-packages directories (``.pth`` files are processed)
+``executable``     ``sys.executable`` of the build: the second Python the shim tries
+``python_version`` ``platform.python_version()`` of the build (information only)
+``libpython``      its shared libpython, empty if it has none (information only)
 =================  ========================================================================
 
 ``fmu_interface.txt`` has the same syntax:
@@ -50,7 +65,6 @@ from __future__ import annotations
 import os
 import platform
 import shutil
-import site
 import subprocess
 import sys
 import sysconfig
@@ -117,63 +131,26 @@ def find_libpython() -> Path:
     )
 
 
-def site_directories() -> list[str]:
-    """Return the site-packages directories of the running environment, existing ones only.
-
-    In a virtual environment these are the environment's own (plus the base installation's if
-    the environment was created with ``--system-site-packages``); the user site directory is
-    included when it is enabled and on ``sys.path``.
-    """
-    dirs = list(site.getsitepackages())
-    for key in ("purelib", "platlib"):
-        dirs.append(sysconfig.get_paths()[key])
-    if site.ENABLE_USER_SITE:
-        user = site.getusersitepackages()
-        if user in sys.path:
-            dirs.append(user)
-    return [d for d in dict.fromkeys(dirs) if os.path.isdir(d)]
-
-
-def interpreter_path() -> list[str]:
-    """Return the ``sys.path`` entries that belong to the interpreter and its environment.
-
-    That is the entries inside ``sys.prefix``/``sys.base_prefix`` (standard library,
-    lib-dynload, site-packages) in their order. The script directory or current directory and
-    ``$PYTHONPATH`` of the build are left out; entries that ``.pth`` files add (editable
-    installs) come back at run time when the shim processes the site directories.
-    """
-    prefixes = {
-        os.path.realpath(p)
-        for p in (sys.prefix, sys.exec_prefix, sys.base_prefix, sys.base_exec_prefix)
-    }
-    entries = []
-    for entry in sys.path:
-        if not entry:
-            continue
-        real = os.path.realpath(entry)
-        if any(real == p or real.startswith(p + os.sep) for p in prefixes):
-            entries.append(entry)
-    return list(dict.fromkeys(entries))
-
-
 def python_environment(model_identifier: str) -> str:
     """Return the text of ``resources/python_env.txt`` for the running interpreter.
 
     Args:
         model_identifier: the FMU's co-simulation model identifier.
     """
+    try:
+        libpython = str(find_libpython())
+    except RuntimeError:
+        libpython = ""  # the build interpreter cannot be embedded; the shim will say so
     lines = [
-        "# Written by suspension_fmu.native.install_shim: the Python environment the FMU was",
-        "# built in, for the native shim in binaries/linux64 (one key=value per line).",
-        "format=1",
+        "# Written by suspension_fmu.native.install_shim: pythonfmu's binary and the Python",
+        "# that built the FMU (the second Python the native shim in binaries/linux64 tries in",
+        "# a host that is not Python; see suspension_fmu/native.py). One key=value per line.",
+        "format=2",
         f"real_binary=binaries/linux64/{model_identifier}{REAL_BINARY_SUFFIX}.so",
-        f"libpython={find_libpython()}",
-        f"home={sys.base_prefix}",
         f"executable={sys.executable}",
         f"python_version={platform.python_version()}",
+        f"libpython={libpython}",
     ]
-    lines += [f"path={p}" for p in interpreter_path()]
-    lines += [f"site={d}" for d in site_directories()]
     for line in lines:
         if "\n" in line or "\r" in line:
             raise RuntimeError(f"a path contains a line break: {line!r}")
@@ -258,8 +235,7 @@ def install_shim(fmu_dir: Path, model_identifier: str, *, guid: str, real_variab
 
     ``binaries/linux64/<model_identifier>.so`` (pythonfmu's binary) becomes
     ``<model_identifier>_pythonfmu.so``, the freshly compiled shim takes its name,
-    ``resources/python_env.txt`` records the libpython and ``sys.path`` of the *running*
-    interpreter, which must be the one whose environment the FMU is to run with, and
+    ``resources/python_env.txt`` records the *running* interpreter (one the shim tries), and
     ``resources/fmu_interface.txt`` the GUID and the number of Real variables.
     Running it again on the same folder rebuilds the shim and rewrites the files.
 
@@ -271,7 +247,7 @@ def install_shim(fmu_dir: Path, model_identifier: str, *, guid: str, real_variab
 
     Raises:
         ValueError: if ``guid`` or ``real_variables`` cannot be written (see :func:`fmu_interface`).
-        RuntimeError: if the C compiler or the shared libpython is missing, the folder holds no
+        RuntimeError: if the C compiler is missing, the folder holds no
             linux64 binary for ``model_identifier``, or modelDescription.xml disagrees with
             ``guid`` and ``real_variables``.
     """
@@ -287,7 +263,7 @@ def install_shim(fmu_dir: Path, model_identifier: str, *, guid: str, real_variab
 
     interface = fmu_interface(model_identifier, guid, real_variables)
     check_model_description(fmu_dir, guid, real_variables)
-    environment = python_environment(model_identifier)  # fails early if no libpython
+    environment = python_environment(model_identifier)
     with tempfile.TemporaryDirectory(prefix="suspension_fmu_shim_out_") as tmp:
         shim = Path(tmp, "shim.so")
         compile_shim(shim)  # fails early if no compiler

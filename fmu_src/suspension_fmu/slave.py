@@ -1,7 +1,10 @@
-"""The pythonfmu slave: a thin adapter between FMI calls and the dynamics core.
+"""The FMU's slave: a thin adapter between FMI calls and the dynamics core.
 
 The generated script inside each FMU subclasses `SuspensionSlave` and sets `core` to the FMU's
 own vendored copy of the `suspension` package, so two FMUs in one process never share modules.
+The base class is the FMU's own `fmi2slave.Fmi2Slave` (the protocol of pythonfmu's binary), so
+nothing here needs the pythonfmu package; the variables are `interface.variables`, which the
+build also writes into modelDescription.xml.
 
 No callback raises. A Python exception that reaches pythonfmu's C++ comes back as fmi2Fatal,
 and a second one in the same instance crashes the host (pythonfmu 0.7.0 releases its objects
@@ -17,10 +20,8 @@ import json
 import math
 from pathlib import Path
 
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
-from pythonfmu.enums import Fmi2Initial, Fmi2Status
-
 from . import interface
+from .fmi2slave import ERROR, Fmi2Slave
 
 MODEL_FILE = "model.json"  # the parsed model file (model.toml beside it is for people)
 TABLES_FILE = "tables.npz"
@@ -76,19 +77,11 @@ class SuspensionSlave(Fmi2Slave):
         self.fresh = False  # output values match the corner's state and inputs
         self.start_time, self.stop_time = 0.0, None
         self.failed = None  # text of the error that left the instance unable to step
-        for vr, var in enumerate(self.spec):
-            self.register_variable(Real(
-                var.name, causality=Fmi2Causality[var.causality],
-                variability=Fmi2Variability[var.variability],
-                initial=Fmi2Initial[var.initial] if var.initial else None,
-                description=var.description, start=var.start,
-                # values are set through set_real only (all or nothing)
-                getter=lambda vr=vr: self.values[vr], setter=lambda _value: None))
 
     # -- errors -----------------------------------------------------------------------------
 
     def _error(self, text):
-        self.log(text, Fmi2Status.error)
+        self.log(text, ERROR)
 
     def _refused_result(self, name, args):
         """What a refused callback returns: what pythonfmu's C++ can convert without error."""

@@ -40,7 +40,9 @@
  *   fmi2Get/Set/FreeFMUstate, (De)Serialize*     any state; fmi2SetFMUstate -> the state's mode
  *   fmi2FreeInstance                             any state, Fatal included
  * "Any state" is Instantiated, InitializationMode, StepComplete or Terminated; in Fatal every
- * call but fmi2FreeInstance returns fmi2Fatal.
+ * call but fmi2FreeInstance returns fmi2Fatal. Broken (fmi2_shim.c: fmi2Instantiate found no
+ * usable Python, or the slave could not be imported) is an instance that never reached
+ * pythonfmu: every call but fmi2FreeInstance returns fmi2Error and logs the reason again.
  *
  * Serialized FMU state: one ASCII line "suspension-fmu-state 1 <GUID> <mode>\n", then
  * pythonfmu's bytes (the Python slave's JSON). The header makes a state of another FMU or
@@ -72,6 +74,7 @@ static const struct {
     {MODE_STEP_COMPLETE, "StepComplete"},
     {MODE_TERMINATED, "Terminated"},
     {MODE_FATAL, "Fatal"},
+    {MODE_BROKEN, "Broken"},
 };
 
 static const char *mode_name(Mode mode)
@@ -85,7 +88,8 @@ static const char *mode_name(Mode mode)
 static int parse_mode(const char *name, Mode *mode)
 {
     for (size_t i = 0; i < sizeof MODES / sizeof MODES[0]; i++)
-        if (MODES[i].mode != MODE_FATAL && !strcmp(MODES[i].name, name)) {
+        if (MODES[i].mode != MODE_FATAL && MODES[i].mode != MODE_BROKEN &&
+            !strcmp(MODES[i].name, name)) {
             *mode = MODES[i].mode;
             return 0;
         }
@@ -119,6 +123,14 @@ static fmi2Status refuse(ShimInstance *s, const char *fmt, ...)
 /* fmi2OK if `fn` may be called in the instance's state; else what the call returns. */
 static fmi2Status check_state(ShimInstance *s, const char *fn, unsigned mask)
 {
+    if (s->mode == MODE_BROKEN) {
+        /* the reason can be long (every Python candidate): not through shim_log's buffer */
+        if (s->host.logger)
+            s->host.logger(s->host.componentEnvironment, s->name, fmi2Error, "logStatusError",
+                           "%s refused: this instance could not start: %s", fn,
+                           s->broken_reason ? s->broken_reason : "(reason unknown)");
+        return fmi2Error;
+    }
     if (s->mode == MODE_FATAL) {
         shim_log(s, fmi2Fatal, "%s: this instance is unusable since %s; only fmi2FreeInstance "
                  "is allowed", fn, s->fatal_reason);
@@ -646,6 +658,10 @@ EXPORT void fmi2FreeInstance(fmi2Component c)
     ShimInstance *s = shim_of(c);
     if (!s) return;
     unregister_instance(s); /* no call reaches it from now on */
+    if (s->mode == MODE_BROKEN) { /* nothing of pythonfmu's was ever made */
+        free_shim(s);
+        return;
+    }
     /* A Fatal instance: pythonfmu's handle_py_exception() has already released the instance's
        Python objects (class, instance, log queue) without forgetting them, and its
        fmi2FreeInstance would release them again (SIGSEGV). Its instance and the states are

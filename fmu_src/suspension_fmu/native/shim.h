@@ -92,6 +92,9 @@ typedef enum {
     MODE_STEP_COMPLETE = 1 << 2,
     MODE_TERMINATED = 1 << 3,
     MODE_FATAL = 1 << 4, /* pythonfmu failed fatally: only fmi2FreeInstance is left */
+    MODE_BROKEN = 1 << 5, /* fmi2Instantiate could not start Python or the slave (no usable
+                             Python, a missing module): the instance holds only the reason;
+                             every call but fmi2FreeInstance returns fmi2Error with it */
 } Mode;
 
 typedef struct ShimInstance ShimInstance;
@@ -124,6 +127,8 @@ struct ShimInstance {
     ShimState *states;             /* the FMU states handed out and not freed */
     char fatal_message[MSG_MAX];   /* first message pythonfmu or the slave logged as fatal */
     char fatal_reason[2 * MSG_MAX];  /* why the instance is Fatal (empty while it is not) */
+    char first_error[MSG_MAX];     /* first error pythonfmu or the slave logged in fmi2Instantiate */
+    char *broken_reason;           /* Broken: why (malloc'ed), else NULL */
 };
 
 /* fmi2_shim.c */

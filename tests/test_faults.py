@@ -338,3 +338,30 @@ def test_state_holds_every_variable(dw):
         assert content["corner"] is not None and content["ground_z"] is not None
     finally:
         slave.freeInstance()
+
+
+def test_state_with_a_tunable_that_would_fail_initialization_restores(fmus):
+    """A tunable accepted while stepping (a free length that lifts the wheel off the road at
+    rest) cannot initialize a corner, but a state taken with it restores on a reset instance:
+    restoring builds no start (found by the fuzz test: the static tyre load check refused it)."""
+    fmu = fmus["swing_arm"]
+    slave = instantiate(fmu, "lifted")
+    try:
+        initialize(slave, fmu)
+        run(slave, fmu, H, 5, ROAD)
+        low = float(var(fmu, "spring.free_length").min)
+        slave.setReal([fmu.vr["spring.free_length"]], [low])
+        state = slave.getFMUstate()
+        blob = slave.serializeFMUstate(state)
+        first = run(slave, fmu, H, 3, ROAD, k0=5)
+        slave.reset()
+        slave.setReal([fmu.vr["spring.free_length"]], [low])
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        with pytest.raises(FMICallException):  # the same value cannot start a corner ...
+            slave.exitInitializationMode()
+        slave.setFMUstate(slave.deSerializeFMUstate(blob))  # ... but its state restores
+        again = run(slave, fmu, H, 3, ROAD, k0=5)
+        assert first.tobytes() == again.tobytes()
+    finally:
+        slave.freeInstance()

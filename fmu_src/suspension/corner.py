@@ -64,7 +64,9 @@ def check_road(road_z, heave_z, s_max):
 class Corner:
     """One corner: model data, interpolation tables, state, inputs and outputs."""
 
-    def __init__(self, model, tables=None, max_step=DEFAULT_MAX_STEP):
+    def __init__(self, model, tables=None, max_step=DEFAULT_MAX_STEP, ground_z=None):
+        """`ground_z` (m, chassis frame): the design road's height, if known (a restored state);
+        by default the road on which the corner rests at design travel under its own weight."""
         self.model = model
         self.tables = tables if tables is not None else Tables.build(model)
         self.max_step = max_step
@@ -88,9 +90,13 @@ class Corner:
         self._last_end = None  # (s, sd, hold, (s'', regime)) at the end of the last advance
         self.output_names = self._output_names()
         self.inputs = dict.fromkeys(INPUTS, 0.0)
-        self.ground_z = self.z_wc0 - self.radius  # provisional, replaced just below
-        self.static_tyre_load = self._static_tyre_load()
-        self.ground_z = self.z_wc0 - self.radius + self.static_tyre_load / self.k_t
+        if ground_z is None:
+            self.ground_z = self.z_wc0 - self.radius  # provisional, replaced just below
+            self.static_tyre_load = self._static_tyre_load()
+            self.ground_z = self.z_wc0 - self.radius + self.static_tyre_load / self.k_t
+        else:
+            self.ground_z = float(ground_z)
+            self.static_tyre_load = (self.ground_z - self.z_wc0 + self.radius) * self.k_t
         self.t, self.s, self.sd = 0.0, 0.0, 0.0
         self._cache = self._values = None
 

@@ -76,7 +76,6 @@ class SuspensionSlave(Fmi2Slave):
         self.built_with = None  # fixed-parameter values the corner was built with
         self.fresh = False  # output values match the corner's state and inputs
         self.start_time, self.stop_time = 0.0, None
-        self.failed = None  # text of the error that left the instance unable to step
 
     # -- errors -----------------------------------------------------------------------------
 
@@ -244,8 +243,9 @@ class SuspensionSlave(Fmi2Slave):
             out[name] = dataclasses.replace(damper, **changes)
         return out
 
-    def _build(self, values, equilibrium=True):
-        """A corner for `values` at the start time; raises ValueError/ModelError if they break it."""
+    def _build(self, values, ground_z=None):
+        """A corner for `values`: at the start, or (`ground_z` given: the road reference of a
+        saved state) to restore a state into. Raises ValueError/ModelError if they break it."""
         core = self.core
         model, rebuild = self._model(values)
         if rebuild:
@@ -253,10 +253,13 @@ class SuspensionSlave(Fmi2Slave):
             tables = core.tables.Tables.build(model)
         else:
             tables = core.tables.Tables(core.mechanism.Mechanism(model), core.tables.Nodes.load(self.tables_file))
-        corner = core.corner.Corner(model, tables=tables, max_step=self._value(values, "solver.max_step"))
+        corner = core.corner.Corner(model, tables=tables, max_step=self._value(values, "solver.max_step"),
+                                    ground_z=ground_z)
+        if ground_z is not None:
+            return corner  # the state restores time, travel and inputs; no start to solve
         corner.set_inputs({key: self._value(values, name) for name, key in interface.INPUTS.items()})
         corner.set_state(t=self.start_time, travel=self._value(values, "initial.travel"), rate=0.0)
-        if equilibrium and self._value(values, "initial.equilibrium") >= 0.5:
+        if self._value(values, "initial.equilibrium") >= 0.5:
             corner.set_state(travel=corner.equilibrium())
         return corner
 
@@ -300,11 +303,9 @@ class SuspensionSlave(Fmi2Slave):
     def exit_initialization_mode(self):
         try:
             corner = self._build(self.values)
-        except (ValueError, self.core.model.ModelError) as exc:
-            self.failed = str(exc)
+        except (ValueError, self.core.model.ModelError) as exc:  # the instance stays uninitialized
             raise Refused(f"fmi2ExitInitializationMode: initialization failed: {exc}") from None
         self._install(corner, self.values)
-        self.failed = None
 
     @never_raises
     def terminate(self):
@@ -314,7 +315,7 @@ class SuspensionSlave(Fmi2Slave):
     def do_step(self, current_time, step_size):
         corner = self.corner
         if corner is None:
-            raise Refused(f"fmi2DoStep: cannot step: {self.failed or 'the FMU is not initialized'}")
+            raise Refused("fmi2DoStep: cannot step: the FMU is not initialized")
         if not (math.isfinite(current_time) and math.isfinite(step_size)):
             raise Refused(f"fmi2DoStep at t = {current_time!r} s by {step_size!r} s: time and step "
                           "must be finite numbers")
@@ -346,7 +347,7 @@ class SuspensionSlave(Fmi2Slave):
     def _get_fmu_state(self):
         corner = self.corner
         return {"format": STATE_FORMAT, "values": list(self.values), "start_time": self.start_time,
-                "stop_time": self.stop_time, "failed": self.failed,
+                "stop_time": self.stop_time,
                 "corner": None if corner is None else list(corner.snapshot()),
                 "ground_z": None if corner is None else corner.ground_z}
 
@@ -364,7 +365,7 @@ class SuspensionSlave(Fmi2Slave):
                 model = self._model(values)[0]
             else:  # another geometry, or a reset instance: build, but never re-solve the start
                 try:
-                    corner = self._build(values, equilibrium=False)
+                    corner = self._build(values, ground_z=float(state["ground_z"]))
                 except (ValueError, self.core.model.ModelError) as exc:
                     raise Refused(f"fmi2SetFMUstate: the state's parameters do not make a corner: {exc}") from None
                 model = None
@@ -380,7 +381,6 @@ class SuspensionSlave(Fmi2Slave):
                 raise Refused(f"fmi2SetFMUstate: {exc}") from None
         self.values = values
         self.start_time, self.stop_time = float(state["start_time"]), state["stop_time"]
-        self.failed = state["failed"]
         if corner is None:
             self.corner = None
         elif corner is not self.corner:
@@ -396,7 +396,7 @@ class SuspensionSlave(Fmi2Slave):
             return str(state["error"])
         if state.get("format") != STATE_FORMAT:
             return f"format = {state.get('format')!r}: this FMU reads state format {STATE_FORMAT}"
-        missing = {"values", "start_time", "stop_time", "failed", "corner", "ground_z"} - set(state)
+        missing = {"values", "start_time", "stop_time", "corner", "ground_z"} - set(state)
         if missing:
             return f"fields missing: {sorted(missing)}"
         values = state["values"]
@@ -412,8 +412,6 @@ class SuspensionSlave(Fmi2Slave):
         for key in ("start_time",) + (("stop_time",) if state["stop_time"] is not None else ()):
             if not (_is_number(state[key]) and math.isfinite(state[key])):
                 return f"{key} = {state[key]!r}: must be a finite number"
-        if state["failed"] is not None and not isinstance(state["failed"], str):
-            return f"failed = {state['failed']!r}: must be null or a text"
         snap = state["corner"]
         if snap is not None:
             n = 3 + len(core.corner.INPUTS)

@@ -1022,6 +1022,9 @@ def assert_refusals_change_nothing(run_fn, model, lines, original):
         diff.append(f"  {len(kept)} calls kept, the shadow printed {len(shadow.entries)}")
     refused = [e.index for e in original.entries if e.refused]
     more = [f"  ... {len(diff) - 8} more"] if len(diff) > 8 else []
+    if where and all(original.entries[k].call == "serialize" for k in where):
+        more.append("  (only serialized sizes differ: the refused call left something in the FMU "
+                    "state, although every fmi2GetReal agrees)")
     assert not diff, report(
         "property 3: a refused call changed something (the same sequence without the refused "
         f"calls {refused} gives other results)", lines, "\n".join(diff[:8] + more),
@@ -1054,6 +1057,8 @@ def test_hostile_master_sequences(model, runner, data):
 def _known(m):
     out, road, start = m.outputs[0].vr, m.by_name["road.z"].vr, "instantiate fuzz 1 GUID 1"
     ready = [start, "enter_init", "exit_init"]
+    spring = next(v for v in m.vars if v.name.endswith(".free_length"))
+    shortest = spring.min if spring.min is not None else 0.0
     return {
         # pythonfmu 0.7.0: two Python exceptions, then any call crashed (SIGSEGV)
         "two_get_boolean_then_step": ready + [f"get_boolean 1 {out}", f"get_boolean 1 {out}",
@@ -1073,12 +1078,17 @@ def _known(m):
         "get_real_before_init": [start, f"get_real 1 {out}", "enter_init", f"get_real 1 {out}"],
         "nan_input_then_step": ready + [f"set_real 1 {road} nan", "do_step 0.0 0.001 1",
                                         f"get_real 1 {out}"],
+        # a valid but unbuildable spring: exitInitializationMode refused, the state unchanged
+        "failed_exit_init": [start, "enter_init", _line("set_real", 1, spring.vr, float(shortest)),
+                             "exit_init", "get_state 0", "serialize 0 0",
+                             _line("set_real", 1, spring.vr, float(spring.start)), "exit_init",
+                             "do_step 0.0 0.001 1", f"get_real 1 {out}"],
     }
 
 
 KNOWN = ["two_get_boolean_then_step", "null_instance_name", "empty_name_no_logger_wrong_guid",
          "value_reference_n", "serialize_empty_slot", "free_state_sets_null", "nan_time_and_step",
-         "get_real_before_init", "nan_input_then_step"]
+         "get_real_before_init", "nan_input_then_step", "failed_exit_init"]
 
 
 @pytest.mark.parametrize("case", KNOWN)

@@ -143,8 +143,8 @@ def main():
     with tempfile.TemporaryDirectory(prefix="bench_") as tmp:
         tmp = pathlib.Path(tmp)
         print("building the FMUs ...", flush=True)
-        # Build everything before any FMU is loaded: pythonfmu's builder imports the slave
-        # script into this process, which must not overlap with a live pythonfmu instance.
+        # Build everything first (the empty FMU with pythonfmu's builder, which imports its
+        # slave script into this process: not while a pythonfmu instance is live).
         empty = build_empty(tmp)
         fmus = {name: build_fmu(ROOT / "models" / f"{name}.toml", tmp, progress=lambda *a: None)
                 for name in args.models}

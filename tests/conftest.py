@@ -41,9 +41,8 @@ def model_name(request):
 @pytest.fixture(scope="session")
 def fmus(tmp_path_factory):
     """name -> Fmu (tests/fmu_helpers.py) for the three models, plus "double_wishbone.again" (a
-    second build of the same model into another folder). One fixture for every test module:
-    pythonfmu's builder imports the slave script, so building must happen before any FMU runs
-    in this process, and a session fixture built on first use does that once."""
+    second build of the same model into another folder), built once per session for every test
+    module (a few seconds)."""
     from fmu_helpers import unpack
     from suspension_fmu.build import build_fmu
 

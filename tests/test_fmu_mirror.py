@@ -12,8 +12,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def build(tmp_path, *args):
-    # A child process: pythonfmu's builder imports the slave script, which must not happen in
-    # a process that already runs pythonfmu instances.
+    # Through the command line, as users build it.
     subprocess.run([sys.executable, str(ROOT / "build_fmu.py"), "--dist", str(tmp_path), *args,
                     str(ROOT / "models" / "double_wishbone.toml")], check=True, capture_output=True)
 

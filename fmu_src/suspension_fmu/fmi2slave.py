@@ -61,12 +61,8 @@ class LogMessage:
 
 
 class Fmi2Slave:
-    """What pythonfmu's binary instantiates and calls; a model derives from it.
-
-    The lifecycle calls do nothing here. `do_step`, the value getters and setters and the FMU
-    state calls raise NotImplementedError: a model implements those it declares (and must not
-    let an exception out, see the module's text).
-    """
+    """What pythonfmu's binary instantiates; a model derives from it and implements every
+    call of the protocol in the module's text (without letting an exception out)."""
 
     def __init__(self, instance_name, resources=None, logger=None, visible=False, **_unused):
         self.instance_name = instance_name
@@ -89,62 +85,3 @@ class Fmi2Slave:
     def _get_log_queue(self):
         """The list the binary drains after each call (it keeps this very list object)."""
         return self.log_queue
-
-    # -- lifecycle ----------------------------------------------------------------------------
-
-    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
-        pass
-
-    def enter_initialization_mode(self):
-        pass
-
-    def exit_initialization_mode(self):
-        pass
-
-    def terminate(self):
-        pass
-
-    def do_step(self, current_time, step_size):
-        raise NotImplementedError(f"{type(self).__name__}.do_step")
-
-    # -- values -------------------------------------------------------------------------------
-
-    def get_real(self, vrs):
-        raise NotImplementedError(f"{type(self).__name__}.get_real")
-
-    def get_integer(self, vrs):
-        raise NotImplementedError(f"{type(self).__name__}.get_integer")
-
-    def get_boolean(self, vrs):
-        raise NotImplementedError(f"{type(self).__name__}.get_boolean")
-
-    def get_string(self, vrs):
-        raise NotImplementedError(f"{type(self).__name__}.get_string")
-
-    def set_real(self, vrs, values):
-        raise NotImplementedError(f"{type(self).__name__}.set_real")
-
-    def set_integer(self, vrs, values):
-        raise NotImplementedError(f"{type(self).__name__}.set_integer")
-
-    def set_boolean(self, vrs, values):
-        raise NotImplementedError(f"{type(self).__name__}.set_boolean")
-
-    def set_string(self, vrs, values):
-        raise NotImplementedError(f"{type(self).__name__}.set_string")
-
-    # -- FMU state ----------------------------------------------------------------------------
-
-    def _get_fmu_state(self):
-        raise NotImplementedError(f"{type(self).__name__}._get_fmu_state")
-
-    def _set_fmu_state(self, state):
-        raise NotImplementedError(f"{type(self).__name__}._set_fmu_state")
-
-    @classmethod
-    def _fmu_state_to_bytes(cls, state):
-        raise NotImplementedError(f"{cls.__name__}._fmu_state_to_bytes")
-
-    @classmethod
-    def _fmu_state_from_bytes(cls, data):
-        raise NotImplementedError(f"{cls.__name__}._fmu_state_from_bytes")

@@ -5,6 +5,8 @@ are list positions) and the build (which writes the model description from it). 
 dynamics core as an argument so that the vendored copy inside an FMU uses its own core.
 """
 
+import math
+
 from .variables import FmuVariable
 
 # FMU input name -> core input name
@@ -87,7 +89,7 @@ def parameters(model):
                      "largest internal Runge-Kutta step; communication steps are split into equal "
                      "internal steps no longer than this", start=1e-3, initial="exact", min=1e-6, max=1e-2)]
     for name, spring in model.springs.items():
-        design = _distance(model.points[spring.point], model.points[spring.other_point])
+        design = math.dist(model.points[spring.point], model.points[spring.other_point])
         lo, hi = (f * design for f in FREE_LENGTH_FACTORS)
         p.append(FmuVariable(f"{name}.free_length", "parameter", "tunable", "m",
                              f"free length of spring element '{name}' (limits: "
@@ -128,10 +130,6 @@ def parameters(model):
                                  start=value, initial="exact", min=value - HARDPOINT_SHIFT,
                                  max=value + HARDPOINT_SHIFT))
     return p
-
-
-def _distance(a, b):
-    return sum((x - y) ** 2 for x, y in zip(a, b)) ** 0.5
 
 
 def outputs(model):

@@ -47,6 +47,31 @@ def never_raises(function):
     return call
 
 
+def checked(var, value, function, ranged=True):
+    """`value` as a float within the variable's range, else Refused naming all three."""
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise Refused(f"{function}: {var.name} = {value!r}: not a number") from None
+    if not math.isfinite(value):
+        raise Refused(f"{function}: {var.name} = {value}: must be a finite number")
+    if ranged and var.min is not None and value < var.min:
+        raise Refused(f"{function}: {var.name} = {value:.6g} {var.unit}: below its minimum "
+                      f"{var.min:.6g} {var.unit}")
+    if ranged and var.max is not None and value > var.max:
+        raise Refused(f"{function}: {var.name} = {value:.6g} {var.unit}: above its maximum "
+                      f"{var.max:.6g} {var.unit}")
+    return value
+
+
+def _no_variables(name, function, kind):
+    """The callback `name` of a variable type the FMU does not have: always refused."""
+    def refuse(self, vrs, values=None):
+        raise Refused(f"{function}: this FMU has no {kind} variables (value references {list(vrs)})")
+    refuse.__name__ = refuse.__qualname__ = name  # never_raises picks the refused result by name
+    return never_raises(refuse)
+
+
 class SuspensionSlave(Fmi2Slave):
     """One suspension corner as an FMI 2.0 co-simulation slave."""
 
@@ -67,6 +92,7 @@ class SuspensionSlave(Fmi2Slave):
         type(self)._spec = self.spec
         self.names = [v.name for v in self.spec]
         self.index = {name: i for i, name in enumerate(self.names)}
+        self.vr_road, self.vr_heave = self.index["road.z"], self.index["chassis.heave.z"]
         self.values = [v.start if v.start is not None else 0.0 for v in self.spec]
         self.outputs = [i for i, v in enumerate(self.spec) if v.causality == "output"]
         self.output_names = [self.names[i] for i in self.outputs]
@@ -102,32 +128,15 @@ class SuspensionSlave(Fmi2Slave):
                           f"0..{len(self.spec) - 1})")
         return self.spec[vr]
 
-    def _checked(self, var, value, function):
-        """`value` as a float within the variable's range, else Refused naming all three."""
-        try:
-            value = float(value)
-        except (TypeError, ValueError):
-            raise Refused(f"{function}: {var.name} = {value!r}: not a number") from None
-        if not math.isfinite(value):
-            raise Refused(f"{function}: {var.name} = {value}: must be a finite number")
-        if var.min is not None and value < var.min:
-            raise Refused(f"{function}: {var.name} = {value:.6g} {var.unit}: below its minimum "
-                          f"{var.min:.6g} {var.unit}")
-        if var.max is not None and value > var.max:
-            raise Refused(f"{function}: {var.name} = {value:.6g} {var.unit}: above its maximum "
-                          f"{var.max:.6g} {var.unit}")
-        return value
-
     @never_raises
     def set_real(self, vrs, values):
         """All or nothing: every value is checked, then the couplings on the result."""
-        new = list(self.values)
-        inputs, tunables = {}, False
+        changes, inputs, tunables = {}, {}, False
         for vr, value in zip(vrs, values):
             var = self._variable(vr, "fmi2SetReal")
             if var.causality == "output":
                 raise Refused(f"fmi2SetReal: {var.name} is an output and cannot be set")
-            value = self._checked(var, value, "fmi2SetReal")
+            value = checked(var, value, "fmi2SetReal")
             if var.causality == "input":
                 inputs[interface.INPUTS[var.name]] = value
             elif var.variability == "fixed" and self.corner is not None:
@@ -135,21 +144,24 @@ class SuspensionSlave(Fmi2Slave):
                               "parameter is set before initialization (or after fmi2Reset) only")
             else:
                 tunables = True
-            new[vr] = value
+            changes[vr] = value
+        current = self.values
         try:
             if self.corner is not None:
-                model = self._model(new)[0] if tunables else None
+                # only a tunable change needs the whole new parameter set (rare, not per step)
+                model = self._model([changes.get(i, v) for i, v in enumerate(current)])[0] if tunables else None
                 if inputs:
                     self.corner.set_inputs(inputs)  # all or none; judges the road's reach
                 if model is not None:
                     self.corner.set_force_laws(model)
             else:
-                self.core.corner.check_road(self._value(new, "road.z"), self._value(new, "chassis.heave.z"),
-                                            self.s_max)
+                self.core.corner.check_road(changes.get(self.vr_road, current[self.vr_road]),
+                                            changes.get(self.vr_heave, current[self.vr_heave]), self.s_max)
         except (ValueError, self.core.model.ModelError) as exc:
             names = ", ".join(f"{self.names[vr]} = {float(v):.6g}" for vr, v in zip(vrs, values))
             raise Refused(f"fmi2SetReal({names}): {exc}") from None
-        self.values = new
+        for vr, value in changes.items():
+            current[vr] = value
         self.fresh = False
 
     @never_raises
@@ -177,29 +189,12 @@ class SuspensionSlave(Fmi2Slave):
         self.fresh = True
 
     # The FMU has Real variables only (the shim refuses these calls before they get here).
-    @never_raises
-    def get_integer(self, vrs):
-        raise Refused(f"fmi2GetInteger: this FMU has no Integer variables (value references {list(vrs)})")
-
-    @never_raises
-    def get_boolean(self, vrs):
-        raise Refused(f"fmi2GetBoolean: this FMU has no Boolean variables (value references {list(vrs)})")
-
-    @never_raises
-    def get_string(self, vrs):
-        raise Refused(f"fmi2GetString: this FMU has no String variables (value references {list(vrs)})")
-
-    @never_raises
-    def set_integer(self, vrs, values):
-        raise Refused(f"fmi2SetInteger: this FMU has no Integer variables (value references {list(vrs)})")
-
-    @never_raises
-    def set_boolean(self, vrs, values):
-        raise Refused(f"fmi2SetBoolean: this FMU has no Boolean variables (value references {list(vrs)})")
-
-    @never_raises
-    def set_string(self, vrs, values):
-        raise Refused(f"fmi2SetString: this FMU has no String variables (value references {list(vrs)})")
+    get_integer = _no_variables("get_integer", "fmi2GetInteger", "Integer")
+    get_boolean = _no_variables("get_boolean", "fmi2GetBoolean", "Boolean")
+    get_string = _no_variables("get_string", "fmi2GetString", "String")
+    set_integer = _no_variables("set_integer", "fmi2SetInteger", "Integer")
+    set_boolean = _no_variables("set_boolean", "fmi2SetBoolean", "Boolean")
+    set_string = _no_variables("set_string", "fmi2SetString", "String")
 
     # -- building the corner ----------------------------------------------------------------
 
@@ -403,12 +398,12 @@ class SuspensionSlave(Fmi2Slave):
         if not (isinstance(values, list) and len(values) == len(spec)):
             return f"values: a list of {len(spec)} numbers expected"
         for i, (var, value) in enumerate(zip(spec, values)):
-            what = f"values[{i}] ({var.name}) = {value!r}"
-            if not _is_number(value) or not math.isfinite(value):
-                return f"{what}: must be a finite number"
-            if var.causality != "output" and ((var.min is not None and value < var.min) or
-                                              (var.max is not None and value > var.max)):
-                return f"{what} {var.unit}: outside [{var.min}, {var.max}]"
+            if not _is_number(value):
+                return f"values[{i}] ({var.name}) = {value!r}: must be a finite number"
+            try:  # validated like a set value; outputs are recomputed, so finite is enough
+                checked(var, value, f"values[{i}]", ranged=var.causality != "output")
+            except Refused as exc:
+                return str(exc)
         for key in ("start_time",) + (("stop_time",) if state["stop_time"] is not None else ()):
             if not (_is_number(state[key]) and math.isfinite(state[key])):
                 return f"{key} = {state[key]!r}: must be a finite number"

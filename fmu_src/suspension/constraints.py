@@ -11,6 +11,11 @@ right-hand side of the acceleration equations. Body index -1 is the chassis (r =
 import numpy as np
 
 
+def cross(a, b):
+    """a x b of two 3-vectors (numpy's np.cross costs ten times more on single vectors)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def skew(a):
     return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
 
@@ -19,9 +24,9 @@ def perpendiculars(axis):
     """Two unit vectors at right angles to `axis` and to each other."""
     axis = np.asarray(axis, float)
     trial = np.eye(3)[int(np.argmin(np.abs(axis)))]
-    b1 = np.cross(axis, trial)
+    b1 = cross(axis, trial)
     b1 /= np.linalg.norm(b1)
-    return b1, np.cross(axis, b1)
+    return b1, cross(axis, b1)
 
 
 class Pose:
@@ -36,7 +41,7 @@ class Pose:
 
 
 def _point_acc_quad(w, rho):
-    return np.cross(w, np.cross(w, rho))
+    return cross(w, cross(w, rho))
 
 
 class Coincident:
@@ -74,13 +79,13 @@ class Perpendicular:
     def jac(self, p):
         va, vb = p.R[self.a] @ self.va, p.R[self.b] @ self.vb
         z = np.zeros(3)
-        return [(self.a, np.hstack([z, np.cross(va, vb)])[None]),
-                (self.b, np.hstack([z, np.cross(vb, va)])[None])]
+        return [(self.a, np.hstack([z, cross(va, vb)])[None]),
+                (self.b, np.hstack([z, cross(vb, va)])[None])]
 
     def gamma(self, p):
         va, vb = p.R[self.a] @ self.va, p.R[self.b] @ self.vb
         wa, wb = p.w[self.a], p.w[self.b]
-        return -np.array([_point_acc_quad(wa, va) @ vb + 2.0 * np.cross(wa, va) @ np.cross(wb, vb)
+        return -np.array([_point_acc_quad(wa, va) @ vb + 2.0 * cross(wa, va) @ cross(wb, vb)
                           + va @ _point_acc_quad(wb, vb)])
 
 
@@ -105,16 +110,16 @@ class OnLine:
 
     def jac(self, p):
         ra, rb, d, normals = self._geometry(p)
-        ja = np.array([np.hstack([n, np.cross(ra, n)]) for n in normals])
-        jb = np.array([np.hstack([-n, -np.cross(rb, n) + np.cross(n, d)]) for n in normals])
+        ja = np.array([np.hstack([n, cross(ra, n)]) for n in normals])
+        jb = np.array([np.hstack([-n, -cross(rb, n) + cross(n, d)]) for n in normals])
         return [(self.a, ja), (self.b, jb)]
 
     def gamma(self, p):
         ra, rb, d, normals = self._geometry(p)
         wa, wb = p.w[self.a], p.w[self.b]
-        dd = (p.v[self.a] + np.cross(wa, ra)) - (p.v[self.b] + np.cross(wb, rb))
+        dd = (p.v[self.a] + cross(wa, ra)) - (p.v[self.b] + cross(wb, rb))
         acc = _point_acc_quad(wa, ra) - _point_acc_quad(wb, rb)
-        return -np.array([acc @ n + 2.0 * dd @ np.cross(wb, n) + d @ _point_acc_quad(wb, n)
+        return -np.array([acc @ n + 2.0 * dd @ cross(wb, n) + d @ _point_acc_quad(wb, n)
                           for n in normals])
 
 
@@ -139,34 +144,43 @@ class Distance:
 
     def jac(self, p):
         ra, rb, d = self._geometry(p)
-        return [(self.a, (np.hstack([d, np.cross(ra, d)]) / self.length)[None]),
-                (self.b, (-np.hstack([d, np.cross(rb, d)]) / self.length)[None])]
+        return [(self.a, (np.hstack([d, cross(ra, d)]) / self.length)[None]),
+                (self.b, (-np.hstack([d, cross(rb, d)]) / self.length)[None])]
 
     def gamma(self, p):
         ra, rb, d = self._geometry(p)
         wa, wb = p.w[self.a], p.w[self.b]
-        dd = (p.v[self.a] + np.cross(wa, ra)) - (p.v[self.b] + np.cross(wb, rb))
+        dd = (p.v[self.a] + cross(wa, ra)) - (p.v[self.b] + cross(wb, rb))
         acc = _point_acc_quad(wa, ra) - _point_acc_quad(wb, rb)
         return -np.array([(dd @ dd + d @ acc) / self.length])
 
 
-class Height:
-    """Driver: the Z coordinate of a point of `a` equals a given value (1 equation)."""
+class Slide:
+    """Driver: the component along `direction` (chassis axes) of a point of `a` equals a given
+    value (1 equation). Its multiplier is the force along `direction` that drives the point."""
 
     size = 1
 
-    def __init__(self, a, ua, z0):
-        self.a, self.ua, self.z0 = a, ua, z0
-        self.target = z0
+    def __init__(self, a, ua, direction, x0):
+        self.a, self.ua, self.x0 = a, ua, x0
+        self.direction = np.asarray(direction, float)
+        self.target = x0
 
     def phi(self, p):
-        return np.array([(p.r[self.a] + p.R[self.a] @ self.ua)[2] - self.target])
+        return np.array([(p.r[self.a] + p.R[self.a] @ self.ua) @ self.direction - self.target])
 
     def jac(self, p):
         ra = p.R[self.a] @ self.ua
-        ez = np.array([0.0, 0.0, 1.0])
-        return [(self.a, np.hstack([ez, np.cross(ra, ez)])[None])]
+        return [(self.a, np.hstack([self.direction, cross(ra, self.direction)])[None])]
 
     def gamma(self, p):
         ra = p.R[self.a] @ self.ua
-        return -np.array([_point_acc_quad(p.w[self.a], ra)[2]])
+        return -np.array([_point_acc_quad(p.w[self.a], ra) @ self.direction])
+
+
+class Height(Slide):
+    """Driver: the Z coordinate of a point of `a` equals a given value (1 equation)."""
+
+    def __init__(self, a, ua, z0):
+        super().__init__(a, ua, (0.0, 0.0, 1.0), z0)
+        self.z0 = z0

@@ -104,6 +104,16 @@ class Tyre:
 
 
 @dataclass(frozen=True)
+class Steering:
+    """A prescribed steering rack: displacement u (m) moves the chassis end (`other_point`) of
+    the `link` joint `joint` (the tie rod, `other` = chassis) by u * axis, chassis axes."""
+    joint: str  # a joint of type "link" whose `other` is the chassis
+    axis: tuple  # (x, y, z) unit vector, chassis axes: where the rack end moves for u > 0
+    travel: tuple  # (min, max) m of u, min < 0 < max
+    description: str = ""
+
+
+@dataclass(frozen=True)
 class Model:
     name: str
     description: str
@@ -118,6 +128,8 @@ class Model:
     tyre: Tyre
     travel: tuple  # (min, max) m, wheel-centre Z relative to design
     text: str = field(default="", repr=False)  # the file's bytes, for build hashes
+    steering: Optional[Steering] = None  # None: not steered (the tie rod's chassis end is fixed)
+    mount: Optional[tuple] = None  # m: chassis-frame origin in vehicle axes (ISO 8855), or unknown
 
     @property
     def wheel_joint(self):
@@ -137,6 +149,14 @@ def mirror(model, name=None):
     in a right-handed body frame whose Y axis is flipped; joint axes are mirrored as lines.
     Force elements and the travel range carry over unchanged. A left corner's data thus give
     the right corner (outputs: forces F -> M F, moments M -> -M M, camber, toe and travel equal).
+
+    The mount (the chassis-frame origin in vehicle axes) is mirrored too: y -> -y.
+
+    The steering axis is NOT mirrored: it stays as it is, and so do the rack's joint and range.
+    One rack value drives both corners of an axle, as one rigid rack: a rack displacement along
+    +Y moves the left and the right rack ends the same way in the vehicle. So for the same u the
+    two road wheels steer the same way (both left, say), not mirror-symmetrically; mirroring
+    the axis would make the right wheel steer against the left one.
     """
     flip = np.diag([1.0, -1.0, 1.0])
 
@@ -155,7 +175,7 @@ def mirror(model, name=None):
     joints = {key: replace(j, axis=axis(j.axis), other_axis=axis(j.other_axis))
               for key, j in model.joints.items()}
     return replace(model, name=name or f"{model.name}_mirrored", points={k: point(p) for k, p in model.points.items()},
-                   bodies=bodies, joints=joints,
+                   bodies=bodies, joints=joints, mount=None if model.mount is None else point(model.mount),
                    description=f"{model.description} (mirrored in the XZ plane)".strip())
 
 
@@ -307,10 +327,45 @@ def parse_model(data, path="<model>", text=""):
               quantity(data["travel"].get("max"), "length", path, "travel.max"))
     if not travel[0] < 0 < travel[1]:
         raise ModelError(f"{where(path, 'travel')} = {travel}: needs min < 0 < max")
+    mount = None
+    if "mount" in meta:
+        mount = tuple(quantity(meta["mount"], "length", path, "model.mount", shape=3))
+    steering = _steering(data["steering"], joints, path) if "steering" in data else None
     return Model(name=name, description=str(meta.get("description", "")),
                  origin=str(meta.get("origin", "")), source_file=path, gravity=gravity,
                  points=points, bodies=bodies, joints=joints, springs=springs,
-                 dampers=dampers, tyre=tyre, travel=travel, text=text)
+                 dampers=dampers, tyre=tyre, travel=travel, text=text, steering=steering,
+                 mount=mount)
+
+
+def _steering(raw, joints, path):
+    """The optional [steering] section: a rack that moves the chassis end of a tie-rod link."""
+    at = where(path, "steering")
+    if not isinstance(raw, dict):
+        raise ModelError(f"{at} = {raw!r}: must be a table (joint, axis, min, max)")
+    name = raw.get("joint")
+    if not isinstance(name, str) or name not in joints:
+        raise ModelError(f"{at}.joint = {name!r}: not a joint of [joints] (known: {sorted(joints)})")
+    joint = joints[name]
+    if joint.type != "link":
+        raise ModelError(f"{at}.joint = {name!r}: [joints.{name}] is a {joint.type} joint; the "
+                         "rack moves the chassis end of a 'link' joint (the tie rod)")
+    if joint.other != CHASSIS:
+        raise ModelError(f"{at}.joint = {name!r}: [joints.{name}].other = {joint.other!r}; the "
+                         f"rack end (the link's other_point) is on the chassis, so 'other' must be "
+                         f"{CHASSIS!r}")
+    axis = np.array(quantity(raw.get("axis"), "dimensionless", path, "steering.axis", shape=3))
+    norm = float(np.linalg.norm(axis))
+    if not norm > 1e-9:
+        raise ModelError(f"{at}.axis = {axis.tolist()}: the axis has zero length (it is the "
+                         "direction the rack end moves for positive displacement)")
+    travel = (quantity(raw.get("min"), "length", path, "steering.min"),
+              quantity(raw.get("max"), "length", path, "steering.max"))
+    if not travel[0] < 0 < travel[1]:
+        raise ModelError(f"{at} = {travel}: the rack range needs min < 0 < max (u = 0 is the "
+                         "design position)")
+    return Steering(joint=name, axis=tuple(float(a) for a in axis / norm), travel=travel,
+                    description=str(raw.get("description", "")))
 
 
 def _require_tables(data, path, keys):

@@ -1,47 +1,80 @@
-"""Kinematic and reaction coefficients of a mechanism tabulated against travel.
+"""Kinematic and reaction coefficients of a mechanism tabulated against travel (and rack).
 
 The exact analysis (`suspension.mechanism`) costs milliseconds; one integration stage must
-cost microseconds. Everything the dynamics needs is a smooth function of the travel `s` alone
-(coefficients of the load basis), so it is solved exactly at nodes and interpolated by cubic
-splines. Stages use the few scalars of the equation of motion in plain floats; the reaction
-rows (dozens of outputs x basis terms) are evaluated with numpy only when outputs are read.
+cost microseconds. Everything the dynamics needs is a smooth function of the travel `s` (and,
+on a steered corner, the rack displacement `u`): the coefficients of the load basis. They are
+solved exactly at nodes and interpolated:
+
+- in travel by not-a-knot cubic splines over uniform nodes (1 mm apart on an unsteered corner);
+- in rack by polynomial interpolation through Chebyshev-Lobatto nodes (barycentric form): the
+  kinematics are analytic in the rack, so a dozen nodes reach the accuracy that a spline needs
+  a hundred for, and keep the tables, and the FMU, small.
+
+Stages use the few scalars of the equation of motion in plain floats (or one numpy contraction
+on a steered corner); the reaction rows (dozens of outputs x basis terms) are evaluated with
+numpy only when outputs are read.
 """
 
 import numpy as np
 
-from .mechanism import Mechanism
+from .mechanism import RACK_BODY, Mechanism
 from .numerics import CubicSpline
 
-DEFAULT_SPACING = 1e-3  # m between nodes: spline error below 1e-10 m on positions (tests check it)
+DEFAULT_SPACING = 1e-3  # m between travel nodes: spline error below 1e-10 m on positions (tests check it)
+STEERED_SPACING = 4e-3  # m between travel nodes of a steered corner (tests check the accuracy)
+RACK_NODES = 13  # Chebyshev-Lobatto nodes over the rack range (tests check the accuracy)
+
+
+def rack_nodes(lo, hi, count):
+    """Chebyshev-Lobatto points on [lo, hi], ascending (both ends included)."""
+    k = np.arange(count)
+    return 0.5 * (lo + hi) - 0.5 * (hi - lo) * np.cos(np.pi * k / (count - 1))
 
 
 class Nodes:
-    """Exact values at the travel nodes: the data a table is interpolated from."""
+    """Exact values at the (travel, rack) nodes: the data a table is interpolated from.
 
-    FIELDS = ("s", "eom", "length", "length_rate", "rows", "body_rows", "wheel_centre",
-              "spin_axis", "r", "R")
+    Every field has the node axes first: (travel nodes, rack nodes, ...); an unsteered corner
+    has one rack node, u = 0.
+    """
+
+    FIELDS = ("s", "u", "eom", "length", "length_rate", "length_rate_u", "rows", "wheel_centre",
+              "wheel_centre_rate", "wheel_centre_rate_u", "spin_axis", "wheel_w", "wheel_w_u", "r", "R")
 
     def __init__(self, **arrays):
         for name in self.FIELDS:
             setattr(self, name, np.asarray(arrays[name], dtype=float))
 
     @classmethod
-    def solve(cls, mech, spacing=DEFAULT_SPACING, progress=None):
+    def solve(cls, mech, spacing=None, progress=None, rack_count=RACK_NODES):
+        steered = mech.steering is not None
+        spacing = spacing or (STEERED_SPACING if steered else DEFAULT_SPACING)
         lo, hi = mech.model.travel
         count = max(8, int(np.ceil((hi - lo) / spacing)) + 1)
         s = np.linspace(lo, hi, count)
+        u = rack_nodes(*mech.rack_range, rack_count) if steered else np.zeros(1)
         first = int(np.searchsorted(s, 0.0))
-        order = list(range(first, count)) + list(range(first - 1, -1, -1))
-        stations = [None] * count
-        guess = None
-        for n, i in enumerate(order):
-            if i == first - 1:
-                guess = stations[first].pose  # continuation restarts from the middle
-            stations[i] = station = mech.analyse(float(s[i]), guess)
-            guess = station.pose
-            if progress:
-                progress(n + 1, count)
-        return cls(**_collect(mech, s, stations))
+        s_order = list(range(first, count)) + list(range(first - 1, -1, -1))
+        middle = int(np.argmin(np.abs(u)))
+        u_order = list(range(middle, len(u))) + list(range(middle - 1, -1, -1))
+        stations = [[None] * len(u) for _ in s]
+        done, total = 0, count * len(u)
+        column_start = None
+        for j in u_order:
+            if j == middle - 1:
+                column_start = stations[first][middle].pose
+            guess = column_start
+            for i in s_order:
+                if i == first - 1:
+                    guess = stations[first][j].pose  # continuation restarts from the middle
+                stations[i][j] = station = mech.analyse(float(s[i]), guess, float(u[j]))
+                guess = station.pose
+                if i == first:
+                    column_start = station.pose
+                done += 1
+                if progress:
+                    progress(done, total)
+        return cls(**_collect(mech, s, u, stations))
 
     def save(self, path):
         np.savez_compressed(path, **{name: getattr(self, name) for name in self.FIELDS})
@@ -53,66 +86,138 @@ class Nodes:
 
 
 def row_names(model):
-    """Names of the reaction rows, in table order (chassis-axes and body-frame tables)."""
+    """Names of the reaction rows, in table order (chassis axes), and of the body-frame rows;
+    `steering.rack_force` only for a steered corner."""
     rows = []
     for joint in model.joints:
         rows += [f"{joint}.force.{c}" for c in "xyz"] + [f"{joint}.moment.{c}" for c in "xyz"]
     rows += [f"chassis.force.{c}" for c in "xyz"] + [f"chassis.moment.{c}" for c in "xyz"]
     rows.append("travel_actuator.force")
+    if getattr(model, "steering", None) is not None:
+        rows.append("steering.rack_force")
     body_rows = []
     for joint in model.joints:
         body_rows += [f"{joint}.force_body.{c}" for c in "xyz"] + [f"{joint}.moment_body.{c}" for c in "xyz"]
     return rows, body_rows
 
 
-def _collect(mech, s, stations):
-    out = {name: [] for name in Nodes.FIELDS if name != "s"}
-    for st in stations:
-        lam = st.lam  # (m + 1, nbasis)
-        rows, body_rows = [], []
-        chassis_f = np.zeros((3, len(mech.basis)))
-        chassis_m = np.zeros((3, len(mech.basis)))
-        for name, joint in mech.model.joints.items():
-            WF, WM, WFc, WMc = st.joint_maps(name)
-            f, m = WF @ lam, WM @ lam
-            rows += [f, m]
-            to_body = st.body_frame(joint.body)
-            body_rows += [to_body @ f, to_body @ m]
-            chassis_f += WFc @ lam
-            chassis_m += WMc @ lam
-        direct = np.array([st.chassis_direct[t] for t in mech.basis]).T  # (6, nbasis)
-        rows += [chassis_f + direct[:3], chassis_m + direct[3:], lam[-1:]]
-        out["rows"].append(np.vstack(rows))
-        out["body_rows"].append(np.vstack(body_rows))
-        out["eom"].append(st.eom)
-        geometry = [st.element_geometry(el) for el in mech.elements]
-        out["length"].append([g[3] for g in geometry])
-        out["length_rate"].append([g[4] for g in geometry])
-        out["wheel_centre"].append(st.wheel_centre)
-        out["spin_axis"].append(st.spin_axis)
-        out["r"].append(st.pose.r[:-1])
-        out["R"].append(st.pose.R[:-1])
-    out["s"] = s
+def _station_rows(mech, st):
+    """Reaction rows (chassis axes) per basis term at one station."""
+    lam = st.lam  # (m + drivers, nbasis)
+    rows = []
+    chassis_f = np.zeros((3, len(mech.basis)))
+    chassis_m = np.zeros((3, len(mech.basis)))
+    names = list(mech.model.joints) + ([RACK_BODY] if mech.steering else [])
+    for name in names:
+        WF, WM, WFc, WMc = st.joint_maps(name)
+        if name != RACK_BODY:
+            rows += [WF @ lam, WM @ lam]
+        chassis_f += WFc @ lam
+        chassis_m += WMc @ lam
+    DFc, DMc = st.rack_drive_maps()  # the steering gear sits on the chassis
+    chassis_f += DFc @ lam
+    chassis_m += DMc @ lam
+    direct = np.array([st.chassis_direct[t] for t in mech.basis]).T  # (6, nbasis)
+    rows += [chassis_f + direct[:3], chassis_m + direct[3:], lam[-1:]]
+    if mech.steering:
+        rows.append(lam[mech.m:mech.m + 1])
+    return np.vstack(rows)
+
+
+def _collect(mech, s, u, stations):
+    out = {name: [] for name in Nodes.FIELDS if name not in ("s", "u")}
+    w = mech.wheel
+    for column in stations:
+        per = {name: [] for name in out}
+        for st in column:
+            per["rows"].append(_station_rows(mech, st))
+            per["eom"].append(st.eom)
+            geometry = [st.element_geometry(el) for el in mech.elements]
+            per["length"].append([g[3] for g in geometry])
+            per["length_rate"].append([g[4] for g in geometry])
+            per["length_rate_u"].append([g[5] for g in geometry])
+            per["wheel_centre"].append(st.wheel_centre)
+            per["wheel_centre_rate"].append(st.wheel_centre_rate)
+            per["wheel_centre_rate_u"].append(st.wheel_centre_rate_u)
+            per["spin_axis"].append(st.spin_axis)
+            per["wheel_w"].append(st.jw[w])
+            per["wheel_w_u"].append(st.jwu[w])
+            per["r"].append(st.pose.r[:-1])
+            per["R"].append(st.pose.R[:-1])
+        for name in out:
+            out[name].append(per[name])
+    out["s"], out["u"] = s, u
     return out
 
 
-class Spline:
-    """Piecewise cubic in travel over a uniform grid, evaluated at one point at a time."""
+class RackWeights:
+    """Barycentric weights of polynomial interpolation through Chebyshev-Lobatto nodes."""
 
-    def __init__(self, s, values):
+    def __init__(self, nodes):
+        self.nodes = np.asarray(nodes, float)
+        n = len(self.nodes)
+        lam = (-1.0) ** np.arange(n)
+        lam[0] *= 0.5
+        lam[-1] *= 0.5
+        self.lam = lam
+        self.scale = 0.5 * (self.nodes[-1] - self.nodes[0]) if n > 1 else 1.0
+
+    def __call__(self, u):
+        if len(self.nodes) == 1:
+            return np.ones(1)
+        d = (u - self.nodes) / self.scale
+        hit = np.flatnonzero(np.abs(d) < 1e-14)
+        if hit.size:
+            w = np.zeros(len(self.nodes))
+            w[hit[0]] = 1.0
+            return w
+        w = self.lam / d
+        return w / w.sum()
+
+
+class Spline:
+    """Cubic in travel over a uniform grid (times a polynomial in rack), at one point at a time.
+
+    `values` has the node axes (travel, rack) first. Beyond the ends the end pieces go on.
+    """
+
+    def __init__(self, s, u, values):
+        values = np.asarray(values, float)
         spline = CubicSpline(s, values)  # not-a-knot, as scipy's
-        self.c = spline.c  # (4, intervals, ...) highest power first
+        self.c = spline.c  # (4, intervals, rack nodes, ...) highest power first
         self.s0, self.h = float(s[0]), float(s[1] - s[0])
         self.last = len(s) - 2
+        self.weights = RackWeights(u)
+        self.single = len(u) == 1
+        self.shape = values.shape[2:]
+        self._blocks, self._block_u = {}, None
 
     def interval(self, s):
         i = int((s - self.s0) / self.h)
         i = 0 if i < 0 else (self.last if i > self.last else i)
         return i, s - (self.s0 + i * self.h)
 
-    def __call__(self, s):
+    def __call__(self, s, u=0.0):
         i, t = self.interval(s)
         c = self.c[:, i]
+        values = ((c[0] * t + c[1]) * t + c[2]) * t + c[3]  # (rack nodes, ...)
+        if self.single:
+            return values[0]
+        return np.tensordot(self.weights(u), values, axes=1)
+
+    def dot(self, s, u, x):
+        """self(s, u) @ x (rows x basis tables). On a steered corner the interval's block at
+        rack u is kept while u stays: a corner steered and held costs what an unsteered one does."""
+        i, t = self.interval(s)
+        if self.single:
+            c = self.c[:, i, 0] @ x
+        else:
+            if u != self._block_u:
+                self._blocks, self._block_u = {}, u
+            block = self._blocks.get(i)
+            if block is None:
+                block = self._blocks[i] = np.tensordot(self.weights(u), self.c[:, i], axes=([0], [1]))
+            c = block @ x  # (4, rows)
         return ((c[0] * t + c[1]) * t + c[2]) * t + c[3]
 
 
@@ -122,35 +227,69 @@ class Tables:
     def __init__(self, mech, nodes):
         self.mech, self.nodes = mech, nodes
         self.basis = mech.basis
+        self.steered = mech.steering is not None
         self.travel = (float(nodes.s[0]), float(nodes.s[-1]))
+        self.rack = (float(nodes.u[0]), float(nodes.u[-1]))
         self.row_names, self.body_row_names = row_names(mech.model)
+        s, u = nodes.s, nodes.u
         eom = nodes.eom
-        mass = eom[:, 0]
+        mass = eom[..., 0]
         # Equation of motion: s'' = sum_k accel[k] * x_k over the basis without sdd.
-        accel = -eom[:, 1:] / mass[:, None]
-        # Also the wheel-centre X, Y and the spin axis, for outputs (plain floats are cheaper).
-        scalars = np.hstack([accel, nodes.length, nodes.length_rate, nodes.wheel_centre[:, :2],
-                             nodes.spin_axis])
-        self.n_accel = accel.shape[1]
-        self.n_elements = nodes.length.shape[1]
-        self.scalar_spline = Spline(nodes.s, scalars)
+        accel = -eom[..., 1:] / mass[..., None]
+        wc, wcr, wcu = nodes.wheel_centre, nodes.wheel_centre_rate, nodes.wheel_centre_rate_u
+        # Scalars of the right-hand side: EOM coefficients, element lengths and their rates per
+        # unit travel and rack speed, wheel-centre X, Y and their rates, the spin axis.
+        scalars = np.concatenate([accel, nodes.length, nodes.length_rate, nodes.length_rate_u,
+                                  wc[..., :2], wcr[..., :2], wcu[..., :2], nodes.spin_axis], axis=-1)
+        self.n_accel = accel.shape[-1]
+        self.n_elements = nodes.length.shape[-1]
+        self.scalar_spline = Spline(s, u, scalars)
         c = self.scalar_spline.c
-        # Plain-float copy for the integrator: per interval, per scalar, (a, b, c, d).
-        self.coef = [[tuple(float(v) for v in c[:, i, j]) for j in range(c.shape[2])]
-                     for i in range(c.shape[1])]
-        self.mass = Spline(nodes.s, mass)
-        self.rows = Spline(nodes.s, nodes.rows)
-        self.body_rows = Spline(nodes.s, nodes.body_rows)
-        self.r = Spline(nodes.s, nodes.r)
-        self.R = Spline(nodes.s, nodes.R)
+        # (interval) -> (4, rack nodes * scalars), for one contraction per stage
+        self.coef_blocks = [np.ascontiguousarray(c[:, i].reshape(4, -1)) for i in range(c.shape[1])]
+        self.n_scalars = scalars.shape[-1]
+        self.coef = None
+        if not self.steered:
+            # Plain-float copy for the light integrator: per interval, per scalar, (a, b, c, d).
+            self.coef = [[tuple(float(v) for v in c[:, i, 0, j]) for j in range(c.shape[3])]
+                         for i in range(c.shape[1])]
+        self.mass = Spline(s, u, mass)
+        self.rows = Spline(s, u, nodes.rows)
+        self.r = Spline(s, u, nodes.r)
+        self.R = Spline(s, u, nodes.R)
+        # The wheel's angular velocity per unit travel and rack speed, and its carrier's rotation.
+        wheel_R = nodes.R[:, :, mech.wheel].reshape(len(s), len(u), 9)
+        self.wheel = Spline(s, u, np.concatenate([nodes.wheel_w, nodes.wheel_w_u, wheel_R], axis=-1))
 
     @classmethod
-    def build(cls, model, spacing=DEFAULT_SPACING, progress=None):
+    def build(cls, model, spacing=None, progress=None):
         mech = Mechanism(model)
         return cls(mech, Nodes.solve(mech, spacing, progress))
 
-    def scalars(self, s):
-        """Plain floats at travel s: EOM coefficients, element lengths and length rates,
-        wheel-centre X and Y, spin axis X, Y, Z."""
+    def scalars(self, s, u=0.0):
+        """Plain floats at (s, u): EOM coefficients, element lengths, their rates per unit travel
+        and rack speed, wheel-centre X and Y, their rates per travel and rack, spin axis X, Y, Z."""
         i, t = self.scalar_spline.interval(s)
-        return [((a * t + b) * t + c) * t + d for a, b, c, d in self.coef[i]]
+        values = np.dot((t * t * t, t * t, t, 1.0), self.coef_blocks[i])
+        if not self.steered:
+            return values.tolist()
+        return np.dot(self.scalar_spline.weights(u), values.reshape(-1, self.n_scalars)).tolist()
+
+    def coefficients_at(self, u, interval):
+        """Per scalar (a, b, c, d) of one travel interval at a fixed rack u: the light
+        integrator's table row on a steered corner whose rack holds still."""
+        c = self.scalar_spline.c[:, interval]  # (4, rack nodes, scalars)
+        block = np.tensordot(self.scalar_spline.weights(u), c, axes=([0], [1]))  # (4, scalars)
+        return [tuple(col) for col in block.T.tolist()]
+
+    def body_frame_rows(self, s, u, rows):
+        """Joint rows (chassis axes) resolved in each joint body's own frame (model `axes`)."""
+        mech = self.mech
+        R = self.R(s, u)
+        out = []
+        for k, joint in enumerate(mech.model.joints.values()):
+            i = mech.index[joint.body]
+            to_body = mech.axes[i] @ R[i].T
+            out += list(to_body @ rows[6 * k:6 * k + 3]) + list(to_body @ rows[6 * k + 3:6 * k + 6])
+        return out
+

@@ -84,6 +84,23 @@ class TravelError(InputError):
     """The motion would take the mechanism beyond the travel it can reach."""
 
 
+def check_road(inputs, z_wc0, s_max, radius, deflection, wc_xy=None):
+    """Refuse a road higher above the chassis than the mechanism reaches: at full bump the tyre
+    would still be pressed in deeper than at rest at design travel (`deflection`, m).
+
+    `inputs` are the core's; `wc_xy` the wheel centre's chassis X and Y at full bump (needed
+    only on a tilted chassis; default: straight above the origin's vertical).
+    """
+    R = frames.euler_to_matrix(inputs["roll"], inputs["pitch"], inputs["yaw"])
+    x, y = wc_xy if wc_xy is not None else (0.0, 0.0)
+    top = inputs["pos_z"] + frames.dot(R[2], (x, y, z_wc0 + s_max))
+    excess = inputs["road_z"] - (top - radius + deflection)
+    if excess > 0.0:
+        raise TravelError(f"road height {inputs['road_z']:.6g} m with the chassis origin at world Z "
+                          f"{inputs['pos_z']:.6g} m is {excess:.6g} m higher than the road the wheel "
+                          f"can reach: beyond the reach of the mechanism (max travel {s_max:.6g} m)")
+
+
 class Hold:
     """The inputs as they continue over one advance, `tau` after its start.
 
@@ -216,25 +233,14 @@ class Corner:
         self._cache = self._values = None
 
     def check_road(self, inputs):
-        """Refuse a road higher above the chassis than the mechanism reaches: at full bump the
-        tyre would still be pressed in deeper than at rest at design travel."""
+        """Refuse a road higher above the chassis than the mechanism reaches (built-in tyre)."""
         if self.external_tyre:
             return
-        R = frames.euler_to_matrix(inputs["roll"], inputs["pitch"], inputs["yaw"])
-        n = R[2]
-        if n == (0.0, 0.0, 1.0):
-            top = inputs["pos_z"] + self.z_wc0 + self.s_max
-        else:
+        wc_xy = None
+        if (inputs["roll"], inputs["pitch"]) != (0.0, 0.0):
             sc = self.tables.scalars(self.s_max, inputs["rack"] if self.steered else 0.0)
-            wc = (sc[self._wc], sc[self._wc + 1], self.z_wc0 + self.s_max)
-            top = inputs["pos_z"] + frames.dot(n, wc)
-        deflection = self.static_tyre_load / self.k_t
-        excess = inputs["road_z"] - (top - self.radius + deflection)
-        if excess > 0.0:
-            raise TravelError(f"road height {inputs['road_z']:.6g} m with the chassis origin at "
-                              f"world Z {inputs['pos_z']:.6g} m is {excess:.6g} m higher than the "
-                              f"road the wheel can reach: beyond the reach of the mechanism (max "
-                              f"travel {self.s_max:.6g} m)")
+            wc_xy = (sc[self._wc], sc[self._wc + 1])
+        check_road(inputs, self.z_wc0, self.s_max, self.radius, self.static_tyre_load / self.k_t, wc_xy)
 
     def _check_rack(self, u, what):
         if not (self.u_min <= u <= self.u_max):

@@ -15,24 +15,54 @@ INPUTS = {
     "road.dz": "road_dz",
     "wheel.spin": "spin",
     "wheel.spin_acc": "spin_acc",
-    "chassis.heave.z": "heave_z",
-    "chassis.heave.v": "heave_v",
-    "chassis.heave.a": "heave_a",
+    **{f"chassis.pos.{c}": f"pos_{c}" for c in "xyz"},
+    "chassis.roll": "roll",
+    "chassis.pitch": "pitch",
+    "chassis.yaw": "yaw",
+    **{f"chassis.vel.{c}": f"vel_{c}" for c in "xyz"},
+    **{f"chassis.acc.{c}": f"acc_{c}" for c in "xyz"},
+    **{f"chassis.angvel.{c}": f"angvel_{c}" for c in "xyz"},
+    **{f"chassis.angacc.{c}": f"angacc_{c}" for c in "xyz"},
+    "steering.rack": "rack",
+    "steering.rack_v": "rack_v",
+    "steering.rack_a": "rack_a",
     "tyre.Fx": "tyre_fx",
     "tyre.Fy": "tyre_fy",
+    **{f"wheel_load.force.{c}": f"load_f{c}" for c in "xyz"},
+    **{f"wheel_load.moment.{c}": f"load_m{c}" for c in "xyz"},
 }
+STEERING_INPUTS = ("steering.rack", "steering.rack_v", "steering.rack_a")  # steered corners only
 # Limits beyond which a finite input is absurd, whatever the model (assumed, with the reason;
 # README "Faults"). A master gets fmi2Error for a value outside them, as for NaN.
 INPUT_RANGES = {
-    "road.z": (-1.0, 1.0),  # m: more than 1 m under one tyre is a wall or a cliff, not a road
+    "road.z": (-1.0e4, 1.0e4),  # m: a world height: no road on Earth is 10 km below or above sea level
     "road.dz": (-100.0, 100.0),  # m/s: a 45 degree ramp taken at 360 km/h
     "wheel.spin": (-1000.0, 1000.0),  # rad/s: 1080 km/h at a 0.3 m rolling radius
     "wheel.spin_acc": (-1.0e4, 1.0e4),  # rad/s2: a wheel locked from 100 rad/s in 10 ms
-    "chassis.heave.z": (-1.0, 1.0),  # m: beyond any suspension's travel, as road.z
-    "chassis.heave.v": (-20.0, 20.0),  # m/s: the speed of a 20 m free fall
-    "chassis.heave.a": (-1000.0, 1000.0),  # m/s2: 100 g, a crash pulse
+    "chassis.pos.x": (-1.0e7, 1.0e7),  # m: a quarter of the Earth's circumference
+    "chassis.pos.y": (-1.0e7, 1.0e7),  # m: as x
+    "chassis.pos.z": (-1.0e4, 1.0e4),  # m: as road.z
+    "chassis.roll": (-math.pi, math.pi),  # rad: upside down at the limit
+    "chassis.pitch": (-0.5 * math.pi, 0.5 * math.pi),  # rad: the range of R = Rz Ry Rx's pitch
+    "chassis.yaw": (-1.0e6, 1.0e6),  # rad: yaw accumulates while turning: a day of circling
+    "chassis.vel.x": (-200.0, 200.0),  # m/s: 720 km/h
+    "chassis.vel.y": (-200.0, 200.0),
+    "chassis.vel.z": (-200.0, 200.0),
+    "chassis.acc.x": (-1000.0, 1000.0),  # m/s2: 100 g, a crash pulse
+    "chassis.acc.y": (-1000.0, 1000.0),
+    "chassis.acc.z": (-1000.0, 1000.0),
+    "chassis.angvel.x": (-100.0, 100.0),  # rad/s: a vehicle tumbling at 16 turns a second
+    "chassis.angvel.y": (-100.0, 100.0),
+    "chassis.angvel.z": (-100.0, 100.0),
+    "chassis.angacc.x": (-1.0e4, 1.0e4),  # rad/s2: 100 rad/s reached in 10 ms
+    "chassis.angacc.y": (-1.0e4, 1.0e4),
+    "chassis.angacc.z": (-1.0e4, 1.0e4),
+    "steering.rack_v": (-10.0, 10.0),  # m/s: lock to lock (0.15 m) in 15 ms
+    "steering.rack_a": (-1.0e4, 1.0e4),  # m/s2: that speed reached in 1 ms
     "tyre.Fx": (-2.0e5, 2.0e5),  # N: 20 t, ten times a heavy corner's load
     "tyre.Fy": (-2.0e5, 2.0e5),  # N: as tyre.Fx
+    **{f"wheel_load.force.{c}": (-2.0e5, 2.0e5) for c in "xyz"},  # N: as tyre.Fx
+    **{f"wheel_load.moment.{c}": (-1.0e5, 1.0e5) for c in "xyz"},  # N.m: 2e5 N at a 0.5 m arm
 }
 # Parameter limits (assumed, with the reason): a value beyond them describes another machine.
 HARDPOINT_SHIFT = 0.25  # m: a hardpoint moved further than this from design is another suspension
@@ -51,9 +81,13 @@ JOINT_KIND = {
 }
 
 
-def variables(model, core_inputs):
-    """All FMU variables of `model`, in value-reference order; names must not collide."""
-    result = parameters(model) + inputs(core_inputs) + outputs(model)
+def variables(model, core_inputs, ride_height=0.0):
+    """All FMU variables of `model`, in value-reference order; names must not collide.
+
+    `ride_height` (m): the start of chassis.pos.z, the height above a road at world Z = 0 at
+    which the corner rests at design travel (solved by the build, `Corner.ride_height`).
+    """
+    result = parameters(model) + inputs(model, core_inputs, ride_height) + outputs(model)
     seen = set()
     for var in result:
         if var.name in seen:
@@ -63,15 +97,32 @@ def variables(model, core_inputs):
     return result
 
 
-def inputs(core_inputs):
+def steered(model):
+    return getattr(model, "steering", None) is not None
+
+
+def inputs(model, core_inputs, ride_height=0.0):
     result = []
     for name, key in INPUTS.items():
+        if name in STEERING_INPUTS and not steered(model):
+            continue
         unit, text = core_inputs[key]
         # The core writes its units as the FMU does ("m/s2", "rad/s2").
-        lo, hi = INPUT_RANGES[name]
-        result.append(FmuVariable(name, "input", "continuous", unit, text[0].upper() + text[1:],
-                                  start=0.0, min=lo, max=hi))
+        lo, hi = model.steering.travel if name == "steering.rack" else INPUT_RANGES[name]
+        text = text[0].upper() + text[1:] + INPUT_NOTES.get(name, "")
+        start = ride_height if name == "chassis.pos.z" else 0.0
+        result.append(FmuVariable(name, "input", "continuous", unit, text, start=start, min=lo, max=hi))
     return result
+
+
+INPUT_NOTES = {
+    "tyre.Fx": "; ignored when tyre.external = 1",
+    "tyre.Fy": "; ignored when tyre.external = 1",
+    "road.z": "; used by the built-in tyre only (tyre.external = 0)",
+    "road.dz": "; used by the built-in tyre only (tyre.external = 0)",
+    "wheel_load.force.x": " (what an external tyre model gives; acts in both tyre modes)",
+    "steering.rack": "; positive moves the tie rod's chassis end along the model's rack axis",
+}
 
 
 def parameters(model):
@@ -87,7 +138,12 @@ def parameters(model):
                      "initial.travel", start=1.0, initial="exact", min=0.0, max=1.0),
          FmuVariable("solver.max_step", "parameter", "fixed", "s",
                      "largest internal Runge-Kutta step; communication steps are split into equal "
-                     "internal steps no longer than this", start=1e-3, initial="exact", min=1e-6, max=1e-2)]
+                     "internal steps no longer than this", start=1e-3, initial="exact", min=1e-6, max=1e-2),
+         FmuVariable("tyre.external", "parameter", "fixed", "1",
+                     "0: the built-in vertical point-contact tyre (road.z, tyre.stiffness, tyre.Fx/Fy); "
+                     "1: external tyre: the built-in tyre is off (no force, road.z unused but for "
+                     "tyre.deflection) and the wheel load comes in as wheel_load.force/moment",
+                     start=0.0, initial="exact", min=0.0, max=1.0)]
     for name, spring in model.springs.items():
         design = math.dist(model.points[spring.point], model.points[spring.other_point])
         lo, hi = (f * design for f in FREE_LENGTH_FACTORS)
@@ -133,7 +189,13 @@ def parameters(model):
 
 
 def outputs(model):
-    all_inputs = tuple(INPUTS)
+    """Every output, in the order the core computes them (`Corner.output_names`)."""
+    all_inputs = tuple(n for n in INPUTS if steered(model) or n not in STEERING_INPUTS)
+    rack = ("steering.rack",) if steered(model) else ()
+    rack_v = ("steering.rack_v",) if steered(model) else ()
+    pose = ("chassis.pos.x", "chassis.pos.y", "chassis.pos.z", "chassis.roll", "chassis.pitch", "chassis.yaw")
+    motion = ("chassis.vel.x", "chassis.vel.y", "chassis.vel.z", "chassis.angvel.x", "chassis.angvel.y",
+              "chassis.angvel.z")
     out = []
     for name, joint in model.joints.items():
         what = f"{JOINT_KIND[joint.type]} {name} ({joint.description or joint.body + '-' + joint.other})"
@@ -144,37 +206,48 @@ def outputs(model):
         for c in "xyz":
             out.append(FmuVariable(f"{name}.moment.{c}", "output", "continuous", "N.m",
                                    f"{c.upper()} moment that {what} applies {where}", depends_on=all_inputs))
+    rack_note = " and the steering gear's force on the rack" if steered(model) else ""
     for c in "xyz":
         out.append(FmuVariable(f"chassis.force.{c}", "output", "continuous", "N",
-                               f"{c.upper()} resultant force of the corner (joints, springs, dampers) "
-                               f"on the chassis, {AXES}", depends_on=all_inputs))
+                               f"{c.upper()} resultant force of the corner (joints, springs, dampers"
+                               f"{rack_note}) on the chassis, {AXES}", depends_on=all_inputs))
     for c in "xyz":
         out.append(FmuVariable(f"chassis.moment.{c}", "output", "continuous", "N.m",
                                f"{c.upper()} resultant moment of the corner on the chassis about the "
                                f"chassis-frame origin ({model.origin or 'see model file'}), {AXES}",
                                depends_on=all_inputs))
-    state_only = ()
+    if steered(model):
+        out.append(FmuVariable("steering.rack_force", "output", "continuous", "N",
+                               "force that the steering gear applies to the rack to hold it on its "
+                               "prescribed motion, along the rack axis (= tie-rod force on the upright "
+                               "along the axis: positive when the tie rod pulls the rack along -axis)",
+                               depends_on=all_inputs))
+    state_only = rack
     out += [
         FmuVariable("travel", "output", "continuous", "m", "wheel travel: wheel-centre Z relative to "
                     f"design, chassis frame (positive bump); the tables reach {model.travel[0]:+.6g} "
-                    f"to {model.travel[1]:+.6g} m", depends_on=state_only),
-        FmuVariable("travel_rate", "output", "continuous", "m/s", "rate of wheel travel", depends_on=state_only),
-        FmuVariable("travel_acc", "output", "continuous", "m/s2", "acceleration of wheel travel",
+                    f"to {model.travel[1]:+.6g} m", depends_on=()),
+        FmuVariable("travel_rate", "output", "continuous", "m/s", "rate of wheel travel (relative to the chassis)",
+                    depends_on=()),
+        FmuVariable("travel_acc", "output", "continuous", "m/s2", "acceleration of wheel travel (relative to the chassis)",
                     depends_on=all_inputs),
         FmuVariable("wheel_centre.x", "output", "continuous", "m", "wheel-centre X, chassis frame",
                     depends_on=state_only),
         FmuVariable("wheel_centre.y", "output", "continuous", "m", "wheel-centre Y, chassis frame",
                     depends_on=state_only),
         FmuVariable("wheel_centre.z", "output", "continuous", "m", "wheel-centre Z, chassis frame",
-                    depends_on=state_only),
-        FmuVariable("camber", "output", "continuous", "rad", "camber angle (positive: wheel top "
-                    "leaning outboard)", display_unit="deg", depends_on=state_only),
-        FmuVariable("toe", "output", "continuous", "rad", "toe angle (positive: toe-in, wheel front "
-                    "pointing inboard)", display_unit="deg", depends_on=state_only),
-        FmuVariable("tyre.force.z", "output", "continuous", "N", "vertical tyre force from the road "
-                    "on the wheel (>= 0: lifts off)", depends_on=all_inputs),
-        FmuVariable("tyre.deflection", "output", "continuous", "m", "tyre penetration into the road "
-                    "(negative: in the air)", depends_on=("road.z", "chassis.heave.z")),
+                    depends_on=()),
+        FmuVariable("camber", "output", "continuous", "rad", "camber angle relative to the chassis "
+                    "(positive: wheel top leaning outboard)", display_unit="deg", depends_on=state_only),
+        FmuVariable("toe", "output", "continuous", "rad", "toe angle relative to the chassis X axis "
+                    "(positive: toe-in, wheel front pointing inboard; on a steered corner it includes "
+                    "the steer angle)", display_unit="deg", depends_on=state_only),
+        FmuVariable("tyre.force.z", "output", "continuous", "N", "normal force of the built-in tyre from "
+                    "the road on the wheel, along world +Z at tyre.contact (>= 0: lifts off; 0 when "
+                    "tyre.external = 1)", depends_on=("road.z", "road.dz") + pose + motion + rack + rack_v),
+        FmuVariable("tyre.deflection", "output", "continuous", "m", "tyre penetration into the road: "
+                    "road.z - (wheel-centre world Z - unloaded radius) (negative: in the air)",
+                    depends_on=("road.z", "chassis.pos.z", "chassis.roll", "chassis.pitch") + rack),
     ]
     for name in model.springs:
         out += [FmuVariable(f"{name}.force", "output", "continuous", "N",
@@ -183,12 +256,43 @@ def outputs(model):
                 FmuVariable(f"{name}.length", "output", "continuous", "m", f"length of spring element '{name}'",
                             depends_on=state_only),
                 FmuVariable(f"{name}.motion_ratio", "output", "continuous", "1",
-                            f"motion ratio of spring element '{name}': its compression per unit wheel travel", depends_on=state_only)]
+                            f"motion ratio of spring element '{name}': its compression per unit wheel travel",
+                            depends_on=state_only)]
     for name in model.dampers:
         out += [FmuVariable(f"{name}.force", "output", "continuous", "N",
-                            f"force of damper element '{name}' (positive pushing its ends apart)", depends_on=state_only),
+                            f"force of damper element '{name}' (positive pushing its ends apart)",
+                            depends_on=state_only + rack_v),
                 FmuVariable(f"{name}.length", "output", "continuous", "m", f"length of damper element '{name}'",
                             depends_on=state_only),
                 FmuVariable(f"{name}.velocity", "output", "continuous", "m/s",
-                            f"extension rate of damper element '{name}'", depends_on=state_only)]
+                            f"extension rate of damper element '{name}'", depends_on=state_only + rack_v)]
+    world = "world axes (X, Y horizontal, Z up)"
+    for c in "xyz":
+        out.append(FmuVariable(f"wheel.pos.{c}", "output", "continuous", "m",
+                               f"wheel-centre position, {c.upper()} in {world}", depends_on=pose + rack))
+    for c in "xyz":
+        out.append(FmuVariable(f"wheel.vel.{c}", "output", "continuous", "m/s",
+                               f"absolute velocity of the wheel centre, {c.upper()} in {world}",
+                               depends_on=pose + motion + rack + rack_v))
+    for c in "xyz":
+        out.append(FmuVariable(f"wheel.angvel.{c}", "output", "continuous", "rad/s",
+                               f"absolute angular velocity of the wheel, spin included, {c.upper()} in {world}",
+                               depends_on=pose + motion + rack + rack_v + ("wheel.spin",)))
+    for c in "xyz":
+        out.append(FmuVariable(f"wheel.axis.{c}", "output", "continuous", "1",
+                               f"unit spin axis of the wheel (positive wheel.spin turns the wheel about it, "
+                               f"right-handed; it points to the vehicle's left), {c.upper()} in {world}",
+                               depends_on=pose + rack))
+    for r in "xyz":
+        for c in "xyz":
+            out.append(FmuVariable(f"wheel.rotation.{r}{c}", "output", "continuous", "1",
+                                   f"orientation of the wheel carrier (the wheel without its spin angle): "
+                                   f"element ({r.upper()}, {c.upper()}) of the matrix taking components "
+                                   f"in the carrier's axes (chassis axes at design) to {world}",
+                                   depends_on=pose + rack))
+    for c in "xyz":
+        out.append(FmuVariable(f"tyre.contact.{c}", "output", "continuous", "m",
+                               f"contact point of the built-in tyre: the point of the road (height road.z) "
+                               f"straight below the wheel centre, {c.upper()} in {world}",
+                               depends_on=pose + rack + (("road.z",) if c == "z" else ())))
     return out

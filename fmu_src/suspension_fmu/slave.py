@@ -26,7 +26,7 @@ from .fmi2slave import ERROR, Fmi2Slave
 MODEL_FILE = "model.json"  # the parsed model file (model.toml beside it is for people)
 TABLES_FILE = "tables.npz"
 VARIANT_FILE = "variant.json"
-STATE_FORMAT = 1  # version of the JSON the FMU state serializes to
+STATE_FORMAT = 2  # version of the JSON the FMU state serializes to (2: 6-DOF chassis, rack, wheel load)
 
 
 class Refused(Exception):
@@ -88,16 +88,21 @@ class SuspensionSlave(Fmi2Slave):
         if variant.get("mirror"):  # a right-hand corner built from left-hand data
             self.base_model = core.model.mirror(self.base_model, name=variant["name"])
         self.tables_file = folder / TABLES_FILE
-        self.spec = interface.variables(self.base_model, core.corner.INPUTS)
+        # Solved by the build for the model as shipped: the start of chassis.pos.z, and the
+        # static tyre deflection that bounds the road's reach before the corner is built.
+        self.ride_height = float(variant["ride_height"])
+        self.static_deflection = float(variant["static_deflection"])
+        self.spec = interface.variables(self.base_model, core.corner.INPUTS, self.ride_height)
         type(self)._spec = self.spec
         self.names = [v.name for v in self.spec]
         self.index = {name: i for i, name in enumerate(self.names)}
-        self.vr_road, self.vr_heave = self.index["road.z"], self.index["chassis.heave.z"]
+        self.input_vrs = {vr: interface.INPUTS[v.name] for vr, v in enumerate(self.spec) if v.causality == "input"}
         self.values = [v.start if v.start is not None else 0.0 for v in self.spec]
         self.outputs = [i for i, v in enumerate(self.spec) if v.causality == "output"]
         self.output_names = [self.names[i] for i in self.outputs]
         self.fixed = [i for i, v in enumerate(self.spec) if v.variability == "fixed"]
         self.s_max = self.base_model.travel[1]  # the tables' reach, known before they are built
+        self.z_wc0 = float(self.base_model.point(self.base_model.wheel_joint.point)[2])
         self.corner = None
         self.built_with = None  # fixed-parameter values the corner was built with
         self.fresh = False  # output values match the corner's state and inputs
@@ -154,9 +159,8 @@ class SuspensionSlave(Fmi2Slave):
                     self.corner.set_inputs(inputs)  # all or none; judges the road's reach
                 if model is not None:
                     self.corner.set_force_laws(model)
-            else:
-                self.core.corner.check_road(changes.get(self.vr_road, current[self.vr_road]),
-                                            changes.get(self.vr_heave, current[self.vr_heave]), self.s_max)
+            elif self._value([changes.get(i, v) for i, v in enumerate(current)], "tyre.external") < 0.5:
+                self._check_road_before_init(changes)
         except (ValueError, self.core.model.ModelError) as exc:
             names = ", ".join(f"{self.names[vr]} = {float(v):.6g}" for vr, v in zip(vrs, values))
             raise Refused(f"fmi2SetReal({names}): {exc}") from None
@@ -201,6 +205,20 @@ class SuspensionSlave(Fmi2Slave):
     def _value(self, values, name):
         return values[self.index[name]]
 
+    def _core_inputs(self, values):
+        """The core's inputs (all of them, unsteered corners' rack at 0) from FMU values."""
+        inputs = dict.fromkeys(self.core.corner.INPUTS, 0.0)
+        for vr, key in self.input_vrs.items():
+            inputs[key] = values[vr]
+        return inputs
+
+    def _check_road_before_init(self, changes):
+        """The road's reach before the corner exists: from the model's design data and the
+        build's static deflection (the corner judges it exactly once built)."""
+        inputs = self._core_inputs([changes.get(i, v) for i, v in enumerate(self.values)])
+        radius = self.base_model.tyre.radius
+        self.core.corner.check_road(inputs, self.z_wc0, self.s_max, radius, self.static_deflection)
+
     def _model(self, values):
         """The model data with the parameter values applied (dataclass replace: data is frozen)."""
         core, base = self.core, self.base_model
@@ -238,21 +256,23 @@ class SuspensionSlave(Fmi2Slave):
             out[name] = dataclasses.replace(damper, **changes)
         return out
 
-    def _build(self, values, ground_z=None):
-        """A corner for `values`: at the start, or (`ground_z` given: the road reference of a
-        saved state) to restore a state into. Raises ValueError/ModelError if they break it."""
+    def _build(self, values, ride_height=None):
+        """A corner for `values`: at the start, or (`ride_height` given: that of a saved state)
+        to restore a state into. Raises ValueError/ModelError if they break it."""
         core = self.core
         model, rebuild = self._model(values)
         if rebuild:
-            self.log("geometry or masses changed: solving the kinematic tables (one to two seconds)")
+            self.log("geometry or masses changed: solving the kinematic tables (seconds; a steered "
+                     "corner's travel x rack tables take longer)")
             tables = core.tables.Tables.build(model)
         else:
             tables = core.tables.Tables(core.mechanism.Mechanism(model), core.tables.Nodes.load(self.tables_file))
         corner = core.corner.Corner(model, tables=tables, max_step=self._value(values, "solver.max_step"),
-                                    ground_z=ground_z)
-        if ground_z is not None:
+                                    ride_height=ride_height,
+                                    external_tyre=self._value(values, "tyre.external") >= 0.5)
+        if ride_height is not None:
             return corner  # the state restores time, travel and inputs; no start to solve
-        corner.set_inputs({key: self._value(values, name) for name, key in interface.INPUTS.items()})
+        corner.set_inputs(self._core_inputs(values))
         corner.set_state(t=self.start_time, travel=self._value(values, "initial.travel"), rate=0.0)
         if self._value(values, "initial.equilibrium") >= 0.5:
             corner.set_state(travel=corner.equilibrium())
@@ -344,7 +364,7 @@ class SuspensionSlave(Fmi2Slave):
         return {"format": STATE_FORMAT, "values": list(self.values), "start_time": self.start_time,
                 "stop_time": self.stop_time,
                 "corner": None if corner is None else list(corner.snapshot()),
-                "ground_z": None if corner is None else corner.ground_z}
+                "ride_height": None if corner is None else corner.ride_height}
 
     @never_raises
     def _set_fmu_state(self, state):
@@ -360,19 +380,19 @@ class SuspensionSlave(Fmi2Slave):
                 model = self._model(values)[0]
             else:  # another geometry, or a reset instance: build, but never re-solve the start
                 try:
-                    corner = self._build(values, ground_z=float(state["ground_z"]))
+                    corner = self._build(values, ride_height=float(state["ride_height"]))
                 except (ValueError, self.core.model.ModelError) as exc:
                     raise Refused(f"fmi2SetFMUstate: the state's parameters do not make a corner: {exc}") from None
                 model = None
-            saved = corner.snapshot(), corner.ground_z
+            saved = corner.snapshot(), corner.ride_height
             try:
                 if model is not None:
                     corner.set_force_laws(model)
                 corner.restore(tuple(float(v) for v in state["corner"]))
-                corner.ground_z = float(state["ground_z"])
+                corner.ride_height = float(state["ride_height"])
             except (ValueError, self.core.model.ModelError) as exc:
                 corner.restore(saved[0])
-                corner.ground_z = saved[1]
+                corner.ride_height = saved[1]
                 raise Refused(f"fmi2SetFMUstate: {exc}") from None
         self.values = values
         self.start_time, self.stop_time = float(state["start_time"]), state["stop_time"]
@@ -391,7 +411,7 @@ class SuspensionSlave(Fmi2Slave):
             return str(state["error"])
         if state.get("format") != STATE_FORMAT:
             return f"format = {state.get('format')!r}: this FMU reads state format {STATE_FORMAT}"
-        missing = {"values", "start_time", "stop_time", "corner", "ground_z"} - set(state)
+        missing = {"values", "start_time", "stop_time", "corner", "ride_height"} - set(state)
         if missing:
             return f"fields missing: {sorted(missing)}"
         values = state["values"]
@@ -415,8 +435,8 @@ class SuspensionSlave(Fmi2Slave):
             for k, value in enumerate(snap):
                 if not (_is_number(value) and math.isfinite(value)):
                     return f"corner[{k}] = {value!r}: must be a finite number"
-            if not (_is_number(state["ground_z"]) and math.isfinite(state["ground_z"])):
-                return f"ground_z = {state['ground_z']!r}: must be a finite number"
+            if not (_is_number(state["ride_height"]) and math.isfinite(state["ride_height"])):
+                return f"ride_height = {state['ride_height']!r}: must be a finite number"
         return ""
 
     @staticmethod

@@ -54,7 +54,7 @@ class CubicSpline(PiecewiseCubic):
 
     def __init__(self, x, y):
         x, y = _checked(x, y)
-        super().__init__(x, y, _not_a_knot_slopes(x, y))
+        super().__init__(x, y, not_a_knot_slopes(x, y))
 
 
 class Pchip(PiecewiseCubic):
@@ -93,7 +93,7 @@ def _column(values, y):
     return values.reshape((len(values),) + (1,) * (y.ndim - 1))
 
 
-def _not_a_knot_slopes(x, y):
+def not_a_knot_slopes(x, y):
     """Slopes at the points of the not-a-knot spline (scipy's equations, same order of operations)."""
     n = len(x)
     dx = np.diff(x)

@@ -18,7 +18,7 @@ numpy only when outputs are read.
 import numpy as np
 
 from .mechanism import RACK_BODY, Mechanism
-from .numerics import CubicSpline
+from .numerics import CubicSpline, not_a_knot_slopes
 
 DEFAULT_SPACING = 1e-3  # m between travel nodes: spline error below 1e-10 m on positions (tests check it)
 STEERED_SPACING = 4e-3  # m between travel nodes of a steered corner (tests check the accuracy)
@@ -76,8 +76,10 @@ class Nodes:
                     progress(done, total)
         return cls(**_collect(mech, s, u, stations))
 
-    def save(self, path):
-        np.savez_compressed(path, **{name: getattr(self, name) for name in self.FIELDS})
+    def save(self, path, compressed=True):
+        """To .npz; uncompressed loads faster (an FMU's zip compresses it anyway)."""
+        save = np.savez_compressed if compressed else np.savez
+        save(path, **{name: getattr(self, name) for name in self.FIELDS})
 
     @classmethod
     def load(cls, path):
@@ -179,17 +181,28 @@ class Spline:
     """Cubic in travel over a uniform grid (times a polynomial in rack), at one point at a time.
 
     `values` has the node axes (travel, rack) first. Beyond the ends the end pieces go on.
+    `lazy`: keep the values and the spline's slopes at the nodes, and form an interval's
+    coefficients when it is first used (the reaction tables: a quarter of the memory, and no
+    start-up cost for intervals a run never visits).
     """
 
-    def __init__(self, s, u, values):
+    def __init__(self, s, u, values, lazy=False):
         values = np.asarray(values, float)
-        spline = CubicSpline(s, values)  # not-a-knot, as scipy's
-        self.c = spline.c  # (4, intervals, rack nodes, ...) highest power first
         self.s0, self.h = float(s[0]), float(s[1] - s[0])
         self.last = len(s) - 2
         self.weights = RackWeights(u)
         self.single = len(u) == 1
-        self.shape = values.shape[2:]
+        self.lazy = lazy
+        if lazy:
+            # The slopes are linear in the values: one matrix product instead of an elimination
+            # over every column (the same spline, to rounding).
+            slopes = not_a_knot_slopes(np.asarray(s, float), np.eye(len(s)))
+            self.y = values
+            self.d = (slopes @ values.reshape(len(s), -1)).reshape(values.shape)
+            self._coefficients = {}
+            self.c = None
+        else:
+            self.c = CubicSpline(s, values).c  # (4, intervals, rack nodes, ...) highest power first
         self._blocks, self._block_u = {}, None
 
     def interval(self, s):
@@ -197,9 +210,21 @@ class Spline:
         i = 0 if i < 0 else (self.last if i > self.last else i)
         return i, s - (self.s0 + i * self.h)
 
+    def coefficients(self, i):
+        """(4, rack nodes, ...) of interval i, highest power first."""
+        if not self.lazy:
+            return self.c[:, i]
+        c = self._coefficients.get(i)
+        if c is None:  # the Hermite cubic with the spline's slopes is the spline (numerics.PiecewiseCubic)
+            h, y0, y1, d0, d1 = self.h, self.y[i], self.y[i + 1], self.d[i], self.d[i + 1]
+            secant = (y1 - y0) / h
+            t = (d0 + d1 - 2.0 * secant) / h
+            c = self._coefficients[i] = np.stack([t / h, (secant - d0) / h - t, d0, y0])
+        return c
+
     def __call__(self, s, u=0.0):
         i, t = self.interval(s)
-        c = self.c[:, i]
+        c = self.coefficients(i)
         values = ((c[0] * t + c[1]) * t + c[2]) * t + c[3]  # (rack nodes, ...)
         if self.single:
             return values[0]
@@ -210,13 +235,13 @@ class Spline:
         rack u is kept while u stays: a corner steered and held costs what an unsteered one does."""
         i, t = self.interval(s)
         if self.single:
-            c = self.c[:, i, 0] @ x
+            c = self.coefficients(i)[:, 0] @ x
         else:
             if u != self._block_u:
                 self._blocks, self._block_u = {}, u
             block = self._blocks.get(i)
             if block is None:
-                block = self._blocks[i] = np.tensordot(self.weights(u), self.c[:, i], axes=([0], [1]))
+                block = self._blocks[i] = np.tensordot(self.weights(u), self.coefficients(i), axes=([0], [1]))
             c = block @ x  # (4, rows)
         return ((c[0] * t + c[1]) * t + c[2]) * t + c[3]
 
@@ -254,9 +279,9 @@ class Tables:
             self.coef = [[tuple(float(v) for v in c[:, i, 0, j]) for j in range(c.shape[3])]
                          for i in range(c.shape[1])]
         self.mass = Spline(s, u, mass)
-        self.rows = Spline(s, u, nodes.rows)
-        self.r = Spline(s, u, nodes.r)
-        self.R = Spline(s, u, nodes.R)
+        self.rows = Spline(s, u, nodes.rows, lazy=True)
+        self.r = Spline(s, u, nodes.r, lazy=True)
+        self.R = Spline(s, u, nodes.R, lazy=True)
         # The wheel's angular velocity per unit travel and rack speed, and its carrier's rotation.
         wheel_R = nodes.R[:, :, mech.wheel].reshape(len(s), len(u), 9)
         self.wheel = Spline(s, u, np.concatenate([nodes.wheel_w, nodes.wheel_w_u, wheel_R], axis=-1))

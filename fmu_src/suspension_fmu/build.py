@@ -153,7 +153,7 @@ def build_fmu(model_path, dist, progress=print, mirrored=False):
         fmu = Path(tmp) / "fmu"
         resources = fmu / "resources"
         resources.mkdir(parents=True)
-        nodes.save(resources / "tables.npz")
+        nodes.save(resources / "tables.npz", compressed=False)  # the FMU's zip compresses it
         shutil.copy(model_path, resources / "model.toml")  # for people: the data as written
         # for the FMU: the parsed file, read at run time without a TOML reader (Python < 3.11)
         (resources / "model.json").write_text(model_to_json(model_path, source_file=model_path.name))

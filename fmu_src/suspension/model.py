@@ -304,6 +304,9 @@ def parse_model(data, path="<model>", text=""):
     bodies = {k: _body(k, v, points, path) for k, v in data["bodies"].items()}
     if CHASSIS in bodies:
         raise ModelError(f"{where(path, 'bodies.chassis')}: 'chassis' is the ground body and is not declared")
+    if "steering_rack" in bodies:  # mechanism.RACK_BODY: the massless rack of a steered corner
+        raise ModelError(f"{where(path, 'bodies.steering_rack')}: the name is reserved for the steering "
+                         "rack that [steering] adds; rename the body")
     joints = {k: _joint(k, v, points, bodies, path) for k, v in data["joints"].items()}
     springs, dampers, tyres = {}, {}, {}
     for k, v in data["forces"].items():

@@ -19,6 +19,7 @@ time. Reactions are linear in the same basis and are computed when outputs are a
 """
 
 import math
+import operator
 
 import numpy as np
 
@@ -110,7 +111,7 @@ class Hold:
     world, i.e. its acceleration is held in world axes. Tyre forces and the wheel load held.
     """
 
-    def __init__(self, inputs, spin_sign, steered):
+    def __init__(self, inputs, spin_sign, steered, gravity):
         i = inputs
         self.zr, self.dzr = i["road_z"], i["road_dz"]
         self.p, self.pd = spin_sign * i["spin"], spin_sign * i["spin_acc"]
@@ -131,6 +132,9 @@ class Hold:
         self.Me0 = frames.apply_transpose(self.R0, Mw)
         self.external = any(Fw) or any(Mw)
         self.rotating = any(self.w0) or any(self.al)
+        g = gravity
+        # Specific force of the chassis frame at the start, chassis axes: a0 - g_vector.
+        self.f0 = (self.a0[0] + g * self.n0[0], self.a0[1] + g * self.n0[1], self.a0[2] + g * self.n0[2])
         self.static = False  # True: at rest for the equilibrium (no tyre damping)
         # The light right-hand side covers what today's heave-only corners do.
         self.light = (self.ud == 0.0 and self.ua == 0.0 and not self.rotating and self.n0 == (0.0, 0.0, 1.0)
@@ -192,7 +196,7 @@ class Corner:
         self._last_end = None  # (s, sd, hold key, (s'', regime)) at the end of the last advance
         self.output_names = self._output_names()
         self.inputs = dict.fromkeys(INPUTS, 0.0)
-        self._held = None
+        self._held = self._top_u = None
         self.static_tyre_load = self._static_tyre_load()
         if ride_height is None:
             ride_height = -(self.z_wc0 - self.radius + self.static_tyre_load / self.k_t)
@@ -238,8 +242,11 @@ class Corner:
             return
         wc_xy = None
         if (inputs["roll"], inputs["pitch"]) != (0.0, 0.0):
-            sc = self.tables.scalars(self.s_max, inputs["rack"] if self.steered else 0.0)
-            wc_xy = (sc[self._wc], sc[self._wc + 1])
+            u = inputs["rack"] if self.steered else 0.0
+            if self._top_u is None or self._top_u[0] != u:  # the wheel centre at full bump
+                sc = self.tables.scalars(self.s_max, u)
+                self._top_u = (u, (sc[self._wc], sc[self._wc + 1]))
+            wc_xy = self._top_u[1]
         check_road(inputs, self.z_wc0, self.s_max, self.radius, self.static_tyre_load / self.k_t, wc_xy)
 
     def _check_rack(self, u, what):
@@ -296,7 +303,7 @@ class Corner:
         """The hold of the present inputs (kept until they change: it is read every stage)."""
         hold = self._held
         if hold is None or hold.key != self._inputs_key():
-            hold = self._held = Hold(self.inputs, self.spin_sign, self.steered)
+            hold = self._held = Hold(self.inputs, self.spin_sign, self.steered, self.g)
         return hold
 
     def _inputs_key(self):
@@ -344,10 +351,7 @@ class Corner:
 
     def _rhs_full(self, s, sd, tau, hold):
         sc, x, regime = self._terms(s, sd, tau, hold)
-        acc = 0.0
-        for a, v in zip(sc, x):
-            acc += a * v
-        return acc, regime
+        return sum(map(operator.mul, sc, x)), regime
 
     def _rhs_light(self, s, sd, tau, hold):
         """The hot path of a corner without steering on a chassis that only translates, level,
@@ -408,15 +412,17 @@ class Corner:
             raise TravelError(f"rack {u:+.6g} m is beyond the rack range of the tables "
                               f"({self.u_min:+.6g} .. {self.u_max:+.6g} m) at t = {self.t + tau:.6g} s")
         sc = self.tables.scalars(s, u)
-        dR, w = hold.delta(tau)
         if hold.rotating:
+            dR, w = hold.delta(tau)
             n = frames.apply_transpose(dR, hold.n0)
-            a = frames.apply_transpose(dR, hold.a0)
-            Fe = frames.apply_transpose(dR, hold.Fe0)
-            Me = frames.apply_transpose(dR, hold.Me0)
+            f = frames.apply_transpose(dR, hold.f0)
+            if hold.external:
+                Fe = frames.apply_transpose(dR, hold.Fe0)
+                Me = frames.apply_transpose(dR, hold.Me0)
+            else:
+                Fe = Me = (0.0, 0.0, 0.0)
         else:
-            n, a, Fe, Me = hold.n0, hold.a0, hold.Fe0, hold.Me0
-        g = self.g
+            dR, w, n, f, Fe, Me = IDENTITY, hold.w0, hold.n0, hold.f0, hold.Fe0, hold.Me0
         k = self._wc
         wc = (sc[k], sc[k + 1], self.z_wc0 + s)
         wc_rate = (sc[k + 2] * sd + sc[k + 4] * ud, sc[k + 3] * sd + sc[k + 5] * ud, sd)
@@ -454,7 +460,7 @@ class Corner:
                 M[c] -= rho * (fx * yt[c] - fy * xt[c])
         p = hold.p + hold.pd * tau
         w0, w1, w2 = w
-        x = [sd * sd, p * sd, hold.pd, p * p, a[0] + g * n[0], a[1] + g * n[1], a[2] + g * n[2],
+        x = [sd * sd, p * sd, hold.pd, p * p, f[0], f[1], f[2],
              hold.al[0], hold.al[1], hold.al[2], w0 * w0, w1 * w1, w2 * w2, w0 * w1, w0 * w2, w1 * w2,
              w0 * sd, w1 * sd, w2 * sd, w0 * p, w1 * p, w2 * p, F[0], F[1], F[2], M[0], M[1], M[2]]
         if self.steered:
@@ -607,7 +613,7 @@ class Corner:
         """Tyre load (N) in static equilibrium at design travel, chassis at rest and level."""
         inputs = dict.fromkeys(INPUTS, 0.0)
         inputs["pos_z"] = 1e3  # far above the road: no tyre force in x
-        hold = Hold(inputs, self.spin_sign, self.steered)
+        hold = Hold(inputs, self.spin_sign, self.steered, self.g)
         sc, x, _ = self._terms(0.0, 0.0, 0.0, hold)
         load = -sum(a * v for a, v in zip(sc, x)) / sc[self.term["W.fz"] - 1]
         if not load > 0.0:
@@ -618,7 +624,7 @@ class Corner:
     def equilibrium(self):
         """Travel (m) of relative equilibrium for the present inputs: zero travel speed, the
         chassis motion, spin, rack and loads as they are now, no damping from the road rate."""
-        hold = Hold(self.inputs, self.spin_sign, self.steered).at_rest()
+        hold = Hold(self.inputs, self.spin_sign, self.steered, self.g).at_rest()
         f = lambda s: self._rhs(s, 0.0, 0.0, hold)[0]
         lo, hi = self.s_min, self.s_max
         if f(lo) * f(hi) > 0:
@@ -632,7 +638,7 @@ class Corner:
         """Full basis vector [s'', x...] at the present state and inputs (s'' from the EOM)."""
         sc, x, _, more = self._terms(self.s, self.sd, 0.0, self._hold(), details=True)
         if sdd is None:
-            sdd = sum(a * v for a, v in zip(sc, x))
+            sdd = sum(map(operator.mul, sc, x))
         return (sc, [sdd] + x, more) if details else (sc, [sdd] + x)
 
     def evaluate(self):

@@ -150,12 +150,19 @@ class Hold:
         return self
 
     def delta(self, tau):
-        """Rotation of the chassis over tau (chassis axes), and its angular velocity then."""
+        """Rotation of the chassis over tau (chassis axes), and its angular velocity then.
+
+        The rotation vector is the Magnus expansion of dR/dt = R [w0 + alpha t]x to third order,
+        w0 tau + alpha tau^2 / 2 + (tau^3 / 12) w0 x alpha: exact for a fixed axis, and
+        consistent with the angular velocity to O(tau^4) otherwise (1e-13 rad over 1 ms).
+        """
         if not self.rotating:
             return IDENTITY, self.w0
         w, al = self.w0, self.al
-        h = 0.5 * tau * tau
-        return (frames.rotation(w[0] * tau + al[0] * h, w[1] * tau + al[1] * h, w[2] * tau + al[2] * h),
+        h, c = 0.5 * tau * tau, tau * tau * tau / 12.0
+        wa = frames.cross(w, al)
+        return (frames.rotation(w[0] * tau + al[0] * h + wa[0] * c, w[1] * tau + al[1] * h + wa[1] * c,
+                                w[2] * tau + al[2] * h + wa[2] * c),
                 (w[0] + al[0] * tau, w[1] + al[1] * tau, w[2] + al[2] * tau))
 
 

@@ -22,7 +22,10 @@ from .numerics import CubicSpline, not_a_knot_slopes
 
 DEFAULT_SPACING = 1e-3  # m between travel nodes: spline error below 1e-10 m on positions (tests check it)
 STEERED_SPACING = 4e-3  # m between travel nodes of a steered corner (tests check the accuracy)
-RACK_NODES = 13  # Chebyshev-Lobatto nodes over the rack range (tests check the accuracy)
+RACK_NODES = 13  # Chebyshev-Lobatto nodes over the rack range, first try (tests check the accuracy)
+RACK_NODES_FINE = 25  # the refinement when 13 are not enough; holds the 13 (Lobatto sets nest)
+RACK_TOL = 1e-5  # wanted error of the rack interpolation, of each reaction row's peak (refining
+# doubles the tables: the HMMWV's 13 nodes reach 1.8e-6 at 17 MB, its 25 would be 33 MB)
 
 
 def rack_nodes(lo, hi, count):
@@ -46,35 +49,40 @@ class Nodes:
             setattr(self, name, np.asarray(arrays[name], dtype=float))
 
     @classmethod
-    def solve(cls, mech, spacing=None, progress=None, rack_count=RACK_NODES):
+    def solve(cls, mech, spacing=None, progress=None, rack_count=None):
+        """Exact analysis at every node. On a steered corner `rack_count` nodes in rack (default:
+        13, or 25 where the 13-node interpolation misses RACK_TOL at the midpoints, checked
+        against exact solutions there: near a toggle position the kinematics need more)."""
         steered = mech.steering is not None
         spacing = spacing or (STEERED_SPACING if steered else DEFAULT_SPACING)
         lo, hi = mech.model.travel
         count = max(8, int(np.ceil((hi - lo) / spacing)) + 1)
         s = np.linspace(lo, hi, count)
-        u = rack_nodes(*mech.rack_range, rack_count) if steered else np.zeros(1)
-        first = int(np.searchsorted(s, 0.0))
-        s_order = list(range(first, count)) + list(range(first - 1, -1, -1))
-        middle = int(np.argmin(np.abs(u)))
-        u_order = list(range(middle, len(u))) + list(range(middle - 1, -1, -1))
-        stations = [[None] * len(u) for _ in s]
-        done, total = 0, count * len(u)
-        column_start = None
-        for j in u_order:
-            if j == middle - 1:
-                column_start = stations[first][middle].pose
-            guess = column_start
-            for i in s_order:
-                if i == first - 1:
-                    guess = stations[first][j].pose  # continuation restarts from the middle
-                stations[i][j] = station = mech.analyse(float(s[i]), guess, float(u[j]))
-                guess = station.pose
-                if i == first:
-                    column_start = station.pose
-                done += 1
-                if progress:
-                    progress(done, total)
-        return cls(**_collect(mech, s, u, stations))
+        u = rack_nodes(*mech.rack_range, rack_count or RACK_NODES) if steered else np.zeros(1)
+        work = [0, count * len(u)]
+
+        def tick():
+            work[0] += 1
+            if progress:
+                progress(work[0], work[1])
+
+        columns = _solve_columns(mech, s, u, tick)
+        rack_error = 0.0
+        if steered and rack_count is None:
+            fine = rack_nodes(*mech.rack_range, RACK_NODES_FINE)
+            extra = fine[1::2]  # the nodes between the coarse ones
+            work[1] += len(extra) * (len(s[::8]) + 1)
+            rack_error = _rack_error(mech, s, u, columns, extra, tick)
+            if rack_error > RACK_TOL:
+                work[1] += count * len(extra)
+                more = _solve_columns(mech, s, extra, tick, start=columns)
+                merged = sorted(list(zip(u, columns)) + list(zip(extra, more)), key=lambda p: p[0])
+                u = np.array([p[0] for p in merged])
+                columns = [p[1] for p in merged]
+        stations = [[columns[j][i] for j in range(len(u))] for i in range(count)]
+        nodes = cls(**_collect(mech, s, u, stations))
+        nodes.rack_error = rack_error
+        return nodes
 
     def save(self, path, compressed=True):
         """To .npz; uncompressed loads faster (an FMU's zip compresses it anyway)."""
@@ -85,6 +93,58 @@ class Nodes:
     def load(cls, path):
         with np.load(path) as data:
             return cls(**{name: data[name] for name in cls.FIELDS})
+
+
+def _solve_columns(mech, s, u, tick, start=None):
+    """Stations at every travel node for each rack value: continuation outwards from design
+    travel, each column started from its neighbour's (or from `start`'s nearest column)."""
+    first = int(np.searchsorted(s, 0.0))
+    s_order = list(range(first, len(s))) + list(range(first - 1, -1, -1))
+    middle = int(np.argmin(np.abs(u)))
+    u_order = list(range(middle, len(u))) + list(range(middle - 1, -1, -1))
+    columns = [None] * len(u)
+    for j in u_order:
+        if start is not None:
+            guess = start[min(range(len(start)), key=lambda k: abs(start[k][first].u - u[j]))][first].pose
+        elif j == middle:
+            guess = None
+        else:
+            guess = columns[j - 1 if j > middle else j + 1][first].pose
+        column = [None] * len(s)
+        for i in s_order:
+            if i == first - 1:
+                guess = column[first].pose  # continuation restarts from the middle
+            column[i] = station = mech.analyse(float(s[i]), guess, float(u[j]))
+            guess = station.pose
+            tick()
+        columns[j] = column
+    return columns
+
+
+def _rack_error(mech, s, u, columns, extra, tick):
+    """Largest error of the rack interpolation through `u` at the rack values `extra`, at every
+    8th travel node: reaction rows (of each row's peak), EOM coefficients and the wheel centre."""
+    weights = RackWeights(u)
+    worst = 0.0
+    for i in list(range(0, len(s), 8)) + [len(s) - 1]:
+        rows = np.array([_station_rows(mech, c[i]) for c in columns])  # (rack, rows, basis)
+        eom = np.array([c[i].eom for c in columns])
+        wc = np.array([c[i].wheel_centre for c in columns])
+        row_peak = np.abs(rows).max(axis=(0, 2))
+        row_peak = np.maximum(row_peak, 1e-6 * row_peak.max())
+        eom_peak = np.maximum(np.abs(eom).max(axis=0), 1e-6 * np.abs(eom).max())
+        guess = columns[0][i].pose
+        for ue in extra:
+            nearest = min(range(len(u)), key=lambda k: abs(u[k] - ue))
+            st = mech.analyse(float(s[i]), columns[nearest][i].pose, float(ue))
+            w = weights(ue)
+            worst = max(worst,
+                        float((np.abs(np.tensordot(w, rows, axes=1) - _station_rows(mech, st)).max(axis=1) / row_peak).max()),
+                        float((np.abs(w @ eom - st.eom) / eom_peak).max()),
+                        float(np.abs(w @ wc - st.wheel_centre).max() / np.abs(wc).max()))
+            tick()
+        del guess
+    return worst
 
 
 def row_names(model):

@@ -670,11 +670,12 @@ class Corner:
         values += [self.s, self.sd, x[0], wc[0], wc[1], wc[2],
                    -math.asin(-1.0 if ez < -1.0 else (1.0 if ez > 1.0 else ez)),
                    math.atan2(ex, abs(ey)), fz, more["penetration"]]
-        for j in range(ns):
-            values += [x[self.term[f"f:{self.model_springs[j]}"]], sc[self._L + j], -(sc[self._Ls + j])]
-        for j in range(len(self.dampers)):
-            rate = sc[self._Ls + ns + j] * self.sd + sc[self._Lu + ns + j] * ud
-            values += [x[self.term[f"f:{self.model_dampers[j]}"]], sc[self._L + ns + j], rate]
+        L, Ls, Lu, sd = self._L, self._Ls, self._Lu, self.sd
+        for j, term in enumerate(self._element_terms):
+            if j < ns:
+                values += [x[term], sc[L + j], -sc[Ls + j]]
+            else:
+                values += [x[term], sc[L + j], sc[Ls + j] * sd + sc[Lu + j] * ud]
         values += self._wheel_state(sc, x, more)
         self._values = values
         return values
@@ -682,33 +683,25 @@ class Corner:
     def _wheel_state(self, sc, x, more):
         """Wheel centre position and velocity, orientation, spin axis, angular velocity and the
         tyre's contact point, world axes."""
-        i = self.inputs
-        R = frames.euler_to_matrix(i["roll"], i["pitch"], i["yaw"])
-        wc, w = more["wc"], more["w"]
-        pos = frames.apply(R, wc)
-        pos = (pos[0] + i["pos_x"], pos[1] + i["pos_y"], pos[2] + i["pos_z"])
-        v0 = (i["vel_x"], i["vel_y"], i["vel_z"])
-        v_rel = more["v_rel"]
+        i, hold = self.inputs, self._hold()
+        R = hold.R0
+        wc, w, v_rel, v0 = more["wc"], more["w"], more["v_rel"], hold.v0
+        px, py, pz = frames.apply(R, wc)
+        pos = (px + i["pos_x"], py + i["pos_y"], pz + i["pos_z"])
         vel = frames.apply(R, (v0[0] + v_rel[0], v0[1] + v_rel[1], v0[2] + v_rel[2]))
-        k = self._wc
-        sign = self.spin_sign
-        axis = (sign * sc[k + 6], sign * sc[k + 7], sign * sc[k + 8])
-        wheel = self.tables.wheel(self.s, more["u"]).tolist()
-        jw = wheel[:6]
-        spin = i["spin"]
-        sd, ud = self.sd, more["ud"]
-        omega = tuple(w[c] + jw[c] * sd + jw[3 + c] * ud + spin * axis[c] for c in range(3))
-        carrier = frames.multiply(R, (wheel[6:9], wheel[9:12], wheel[12:15]))
-        values = list(pos) + list(vel) + list(frames.apply(R, omega)) + list(frames.apply(R, axis))
-        values += [carrier[r][c] for r in range(3) for c in range(3)]
-        values += [pos[0], pos[1], more["zr"]]
-        return values
+        k = self._wc + 6
+        sign, spin, sd, ud = self.spin_sign, i["spin"], self.sd, more["ud"]
+        axis = (sign * sc[k], sign * sc[k + 1], sign * sc[k + 2])
+        omega = tuple(w[c] + sc[k + 3 + c] * sd + sc[k + 6 + c] * ud + spin * axis[c] for c in range(3))
+        carrier = frames.multiply(R, (sc[k + 9:k + 12], sc[k + 12:k + 15], sc[k + 15:k + 18]))
+        return [*pos, *vel, *frames.apply(R, omega), *frames.apply(R, axis),
+                *carrier[0], *carrier[1], *carrier[2], pos[0], pos[1], more["zr"]]
 
     def _output_names(self):
         names = list(self.tables.row_names)
         names += ["travel", "travel_rate", "travel_acc", "wheel_centre.x", "wheel_centre.y",
                   "wheel_centre.z", "camber", "toe", "tyre.force.z", "tyre.deflection"]
-        self.model_springs, self.model_dampers = list(self.model.springs), list(self.model.dampers)
+        self._element_terms = [self.term[f"f:{name}"] for name in list(self.model.springs) + list(self.model.dampers)]
         for name in self.model.springs:
             names += [f"{name}.force", f"{name}.length", f"{name}.motion_ratio"]
         for name in self.model.dampers:

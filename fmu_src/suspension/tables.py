@@ -323,9 +323,12 @@ class Tables:
         accel = -eom[..., 1:] / mass[..., None]
         wc, wcr, wcu = nodes.wheel_centre, nodes.wheel_centre_rate, nodes.wheel_centre_rate_u
         # Scalars of the right-hand side: EOM coefficients, element lengths and their rates per
-        # unit travel and rack speed, wheel-centre X, Y and their rates, the spin axis.
+        # unit travel and rack speed, wheel-centre X, Y and their rates, the spin axis; then for
+        # outputs the wheel's angular velocity per unit travel and rack speed and its rotation.
+        wheel_R = nodes.R[:, :, mech.wheel].reshape(len(s), len(u), 9)
         scalars = np.concatenate([accel, nodes.length, nodes.length_rate, nodes.length_rate_u,
-                                  wc[..., :2], wcr[..., :2], wcu[..., :2], nodes.spin_axis], axis=-1)
+                                  wc[..., :2], wcr[..., :2], wcu[..., :2], nodes.spin_axis,
+                                  nodes.wheel_w, nodes.wheel_w_u, wheel_R], axis=-1)
         self.n_accel = accel.shape[-1]
         self.n_elements = nodes.length.shape[-1]
         self.scalar_spline = Spline(s, u, scalars)
@@ -342,10 +345,6 @@ class Tables:
         self.rows = Spline(s, u, nodes.rows, lazy=True)
         self.r = Spline(s, u, nodes.r, lazy=True)
         self.R = Spline(s, u, nodes.R, lazy=True)
-        # The wheel's angular velocity per unit travel and rack speed, and its carrier's rotation.
-        wheel_R = nodes.R[:, :, mech.wheel].reshape(len(s), len(u), 9)
-        self.wheel = Spline(s, u, np.concatenate([nodes.wheel_w, nodes.wheel_w_u, wheel_R], axis=-1))
-
     @classmethod
     def build(cls, model, spacing=None, progress=None):
         mech = Mechanism(model)
@@ -353,7 +352,9 @@ class Tables:
 
     def scalars(self, s, u=0.0):
         """Plain floats at (s, u): EOM coefficients, element lengths, their rates per unit travel
-        and rack speed, wheel-centre X and Y, their rates per travel and rack, spin axis X, Y, Z."""
+        and rack speed, wheel-centre X and Y, their rates per travel and rack, spin axis X, Y, Z,
+        the wheel's angular velocity per unit travel speed and per unit rack speed, and the
+        wheel carrier's rotation matrix (9, by rows)."""
         i, t = self.scalar_spline.interval(s)
         values = np.dot((t * t * t, t * t, t, 1.0), self.coef_blocks[i])
         if not self.steered:

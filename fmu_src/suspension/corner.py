@@ -92,9 +92,12 @@ def check_road(inputs, z_wc0, s_max, radius, deflection, wc_xy=None):
     `inputs` are the core's; `wc_xy` the wheel centre's chassis X and Y at full bump (needed
     only on a tilted chassis; default: straight above the origin's vertical).
     """
-    R = frames.euler_to_matrix(inputs["roll"], inputs["pitch"], inputs["yaw"])
-    x, y = wc_xy if wc_xy is not None else (0.0, 0.0)
-    top = inputs["pos_z"] + frames.dot(R[2], (x, y, z_wc0 + s_max))
+    if inputs["roll"] == 0.0 and inputs["pitch"] == 0.0:  # level (the yaw does not matter)
+        top = inputs["pos_z"] + z_wc0 + s_max
+    else:
+        R = frames.euler_to_matrix(inputs["roll"], inputs["pitch"], inputs["yaw"])
+        x, y = wc_xy if wc_xy is not None else (0.0, 0.0)
+        top = inputs["pos_z"] + frames.dot(R[2], (x, y, z_wc0 + s_max))
     excess = inputs["road_z"] - (top - radius + deflection)
     if excess > 0.0:
         raise TravelError(f"road height {inputs['road_z']:.6g} m with the chassis origin at world Z "

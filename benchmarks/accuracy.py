@@ -3,10 +3,12 @@
     python benchmarks/accuracy.py
 
 Over the 50 mm bump of tests/test_convergence.py: joint forces of the corner against DOP853 at
-rtol 1e-10 on 4x finer tables with exact reactions, and the change when the internal step is
-halved; for the double wishbone also against the absolute-coordinate DAE of
-tests/test_dae_reference.py. All as fractions of each force component's peak. Then the energy
-drift of tests/test_conservation.py.
+rtol 1e-10 on 4x finer tables (in travel) with exact reactions, and the change when the internal
+step is halved; for the double wishbone also against the absolute-coordinate DAE of
+tests/test_dae_reference.py (its fixed-chassis case). All as fractions of each force component's
+peak. Then the energy drift of tests/test_conservation.py, the heave-only regression against
+revision b8e4168 (tests/test_chassis_motion.py) and, for the steered corners, the tables
+against the exact analysis over the travel x rack box (tests/test_steering.py).
 """
 
 import pathlib
@@ -16,9 +18,11 @@ import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
 
+import test_chassis_motion as motion  # noqa: E402
 import test_conservation as cons  # noqa: E402
 import test_convergence as conv  # noqa: E402
 import test_dae_reference as dae  # noqa: E402
+import test_steering as steering  # noqa: E402
 from conftest import corner, model  # noqa: E402
 
 
@@ -34,8 +38,19 @@ def convergence(name):
 
 
 def dae_error(name):
-    got, expected, _, _, _ = dae.compare(name)
-    return dae.peak_error(got, expected)
+    """tests/test_dae_reference.py's fixed-chassis comparison: joint forces over its bump."""
+    m = model(name)
+    c = corner(name)
+    expected = dae.old_reference(name)[0]
+    times = np.round(np.arange(0.0, dae.DURATION + dae.H / 2, dae.H), 12)
+    z = dae.bump(times)
+    got = []
+    for k in range(len(times) - 1):
+        c.set_inputs({"road_z": z[k], "road_dz": (z[k + 1] - z[k]) / dae.H})
+        out = c.evaluate()
+        got.append([out[f"{j}.force.{q}"] for j in m.joints for q in "xyz"])
+        c.advance(times[k + 1])
+    return dae.peak_error(np.array(got), expected)
 
 
 def energy_drift(name):
@@ -82,6 +97,13 @@ def main():
     for name in ("swing_arm", "double_wishbone", "hmmwv_front"):
         print(f"{name}: energy drift over 5 s without damping {energy_drift(name):.2e} of the released "
               f"energy; worst joint position error over 60 s of rough road {constraint_error(name):.2e} m")
+    print()
+    for name in ("swing_arm", "double_wishbone", "hmmwv_front"):
+        err, worst = motion.heave_regression(name)[:2]
+        print(f"{name}: heave-only outputs off revision b8e4168 by {err:.2e} of peak (worst: {worst})")
+    for name in steering.STEERED:
+        print()
+        print("\n".join(steering.table_errors(name)[1]))
 
 
 if __name__ == "__main__":

@@ -33,7 +33,8 @@ def energy(mech, c, s, sd, laws):
         points = [k for k in kinks if lo < k < hi] or None
         sign = 1.0 if length >= law.free_length else -1.0
         springs -= sign * quad(law, lo, hi, points=points, epsabs=1e-12, epsrel=1e-13, limit=200)[0]
-    pen = c.ground_z - (c.z_wc0 + s - c.radius)
+    # road and chassis-origin heights are world Z (level chassis at rest: chassis Z = world Z)
+    pen = c.inputs["road_z"] - (c.inputs["pos_z"] + c.z_wc0 + s - c.radius)
     tyre = 0.5 * c.k_t * pen * pen if pen > 0 else 0.0
     return kinetic + gravity + springs + tyre
 

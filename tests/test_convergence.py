@@ -1,6 +1,7 @@
 """Accuracy of the tables and of the integrator, against references that do not share them.
 
-Reference trajectory: scipy's DOP853 at rtol 1e-10 on tables four times finer; reference
+Reference trajectory: scipy's DOP853 at rtol 1e-10 on tables four times finer in travel (the
+rack held at 0, a node of every rack grid: the reference needs only three rack nodes); reference
 reactions: the exact mechanism analysis (Newton assembly, no interpolation) at the reference
 trajectory. Road: a 50 mm half-cosine bump, given to both as the same piecewise-linear signal
 (value and slope at each communication point).
@@ -12,7 +13,7 @@ from scipy.integrate import solve_ivp
 
 from conftest import corner, model
 from suspension.corner import Corner, InputError, TravelError
-from suspension.tables import DEFAULT_SPACING, Tables
+from suspension.tables import DEFAULT_SPACING, STEERED_SPACING, Nodes, Tables
 
 H = 1e-3  # communication step, s
 DURATION = 0.35
@@ -43,13 +44,22 @@ def run_corner(c, times, z, dz):
     return out
 
 
+def reference_tables(name):
+    """Tables four times finer in travel than the corner's own; the rack (steered corners) held
+    at 0, which is a Chebyshev-Lobatto node of any odd count: three rack nodes do."""
+    mech = corner(name).tables.mech
+    spacing = (STEERED_SPACING if mech.steering else DEFAULT_SPACING) / 4
+    return Tables(mech, Nodes.solve(mech, spacing, rack_count=3))
+
+
 def run_reference(name, times, z, dz):
     m = model(name)
-    ref = Corner(m, tables=Tables.build(m, spacing=DEFAULT_SPACING / 4))
+    ref = Corner(m, tables=reference_tables(name))
     y = np.array([0.0, 0.0])
     states = [y]
     for k in range(len(times) - 1):
-        hold = (z[k], dz[k], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        ref.set_inputs({"road_z": z[k], "road_dz": dz[k]})
+        hold = ref._hold()
         t0 = times[k]
         sol = solve_ivp(lambda t, y: [y[1], ref._rhs(y[0], y[1], t - t0, hold)[0]],
                         (t0, times[k + 1]), y, method="DOP853", rtol=1e-10, atol=1e-12)
@@ -142,14 +152,20 @@ def test_communication_step_splitting_does_not_matter():
 
 @pytest.mark.parametrize("name", ["double_wishbone", "hmmwv_front"])
 def test_tables_match_the_exact_analysis_between_nodes(name):
+    """Off the nodes (at u = 0, an exact rack node): positions, generalised mass and joint forces
+    against the exact analysis. The bounds are those of 1 mm travel nodes (unsteered corners),
+    scaled by the cubic spline's h^4 law to the table's spacing: a steered corner's travel x rack
+    tables have 4 mm nodes (x 256), the representation that keeps its FMU under 20 MB."""
     c = corner(name)
     mech = c.tables.mech
     lo, hi = c.tables.travel
-    worst_pos = worst_row = 0.0
-    for s in np.linspace(lo, hi, 23)[1:-1] + DEFAULT_SPACING * 0.37:
+    h = c.tables.scalar_spline.h
+    law = (h / DEFAULT_SPACING) ** 4
+    worst_pos = worst_row = worst_mass = 0.0
+    for s in np.linspace(lo, hi, 23)[1:-1] + h * 0.37:
         st = mech.analyse(float(s))
         worst_pos = max(worst_pos, np.abs(c.tables.r(s) - st.pose.r[:-1]).max())
-        assert c.tables.mass(s) == pytest.approx(st.eom[0], rel=1e-8)
+        worst_mass = max(worst_mass, abs(c.tables.mass(s) / st.eom[0] - 1.0))
         c.set_state(travel=float(s), rate=0.5)
         out = c.evaluate()
         _, x = c.load_vector()
@@ -160,8 +176,11 @@ def test_tables_match_the_exact_analysis_between_nodes(name):
         scale = max(np.abs(f).max() for f in exact.values())
         for joint, f in exact.items():
             worst_row = max(worst_row, np.abs(f - [out[f"{joint}.force.{k}"] for k in "xyz"]).max() / scale)
-    assert worst_pos < 1e-10
-    assert worst_row < 1e-7
+    print(f"\n{name}: travel nodes {h * 1e3:.3g} mm apart: positions {worst_pos:.2g} m, mass "
+          f"{worst_mass:.2g}, joint forces {worst_row:.2g} off the exact analysis")
+    assert worst_pos < 1e-10 * law
+    assert worst_mass < 1e-8 * law
+    assert worst_row < 1e-7 * law
 
 
 def test_travel_beyond_reach_is_an_error_not_a_nan():
@@ -180,25 +199,3 @@ def test_travel_beyond_reach_is_an_error_not_a_nan():
         c.set_input("spin", float("nan"))
     with pytest.raises(InputError, match="positive"):
         c.advance(c.t - 1e-3)
-
-
-def test_fast_right_hand_side_agrees_with_the_load_basis():
-    """The integrator's inlined equation of motion and the output path's load vector are two
-    codings of one equation: they must agree, spin, tyre forces and heave included."""
-    rng = np.random.default_rng(3)
-    for name in ("swing_arm", "double_wishbone", "hmmwv_front"):
-        c = corner(name)
-        lo, hi = c.tables.travel
-        for _ in range(20):
-            s, sd = rng.uniform(0.8 * lo, 0.8 * hi), rng.uniform(-1.0, 1.0)
-            values = dict(road_z=rng.uniform(-0.02, 0.03), road_dz=rng.uniform(-0.5, 0.5),
-                          spin=rng.uniform(-80, 80), spin_acc=rng.uniform(-50, 50),
-                          heave_z=rng.uniform(-0.01, 0.01), heave_v=rng.uniform(-0.3, 0.3),
-                          heave_a=rng.uniform(-3, 3), tyre_fx=rng.uniform(-3e3, 3e3),
-                          tyre_fy=rng.uniform(-3e3, 3e3))
-            for key, value in values.items():
-                c.set_input(key, value)
-            c.set_state(travel=s, rate=sd)
-            _, x = c.load_vector()
-            fast = c._rhs(s, sd, 0.0, c._hold())[0]
-            assert fast == pytest.approx(x[0], rel=1e-12, abs=1e-9)

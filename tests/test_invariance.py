@@ -30,9 +30,10 @@ def test_heave_acceleration_acts_like_gravity(name):
     for c in (accelerating, heavier):
         c.set_state(travel=0.01, rate=0.2)
         c.set_input("spin", 20.0)
-    accelerating.set_input("heave_a", a)
-    # Same tyre force in both: the road under the heavier corner sits where the other's tyre is.
-    heavier.ground_z = accelerating.ground_z
+    accelerating.set_input("acc_z", a)
+    # Same tyre force in both: the heavier corner's chassis at the other's height above the road
+    # (its own ride height is lower: it sinks further into the tyre under its own weight).
+    heavier.set_input("pos_z", accelerating.inputs["pos_z"])
     names = reaction_names(m)
     x, y = accelerating.evaluate(), heavier.evaluate()
     assert rows(x, names) == pytest.approx(rows(y, names), rel=1e-12, abs=1e-9)
@@ -47,14 +48,14 @@ def test_uniform_heave_velocity_is_invisible():
     v = 0.4
     for c in (still, moving):
         c.set_state(travel=0.015, rate=0.0)
-    moving.set_input("heave_v", v)
+    moving.set_input("vel_z", v)
     moving.set_input("road_dz", v)
     for k in range(1, 201):
         for c in (still, moving):
             c.advance(k * 1e-3)
     assert moving.s == pytest.approx(still.s, abs=1e-12)
     assert moving.evaluate()["G.force.z"] == pytest.approx(still.evaluate()["G.force.z"], rel=1e-9)
-    assert moving.inputs["heave_z"] == pytest.approx(v * 0.2, rel=1e-12)
+    assert moving.inputs["pos_z"] - moving.ride_height == pytest.approx(v * 0.2, rel=1e-12)
 
 
 def test_revolute_pivot_equals_spherical_plus_inline():
@@ -167,7 +168,10 @@ def test_body_split_by_a_fixed_joint_changes_nothing():
 def test_mirrored_corner_gives_mirrored_reactions(name):
     """The right corner made from left data: forces mirror (Fy flips), moments are pseudo-vectors
     (Mx, Mz flip), and travel, camber, toe, element forces are the same. Rolling forward is +Y
-    spin for both wheels, so the same spin input gives the mirrored gyroscopic loads."""
+    spin for both wheels, so the same spin input gives the mirrored gyroscopic loads. The tyre
+    forces are along the wheel heading (tyre_fx) and at right angles to it, positive to the left
+    (tyre_fy), in the road plane: the mirrored heading has its Y component flipped, so the same
+    tyre_fx and the opposite tyre_fy are the mirrored tyre force (as they were in chassis axes)."""
     from suspension.mechanism import check_mechanism
     from suspension.model import mirror
 

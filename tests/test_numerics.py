@@ -111,13 +111,40 @@ def test_curve_is_the_scipy_pchip_with_straight_ends():
 
 
 def test_spline_of_the_shipped_tables_is_scipys(model_name):
-    """The splines the integrator and outputs use, on the solved nodes of each shipped model."""
-    nodes = corner(model_name).tables.nodes
-    for field in ("rows", "body_rows", "r", "R", "length", "eom"):
-        ours = Spline(nodes.s, getattr(nodes, field)).c
+    """The splines the integrator and outputs use, on the solved nodes of each shipped model: in
+    travel, each rack node's column is scipy's not-a-knot spline.
+
+    Element lengths and EOM coefficients (the scalar table's kind of spline: coefficients at
+    once) are compared coefficient by coefficient, each power on its own scale, as before. The
+    reaction, position and rotation tables are now kept as values and slopes, an interval's
+    coefficients formed from them when it is used (a cubic Hermite with the spline's slopes is
+    the spline): there the values and slopes are compared with scipy's, and the formed pieces'
+    values on every interval (ends, inside, beyond the table) with scipy's, all to 1e-12. The
+    formed cubic coefficient c[0] is a difference of slopes over h^2, so its rounding is
+    amplified by 1/h^3 relative to the values and it is not compared on its own scale (it
+    contributes c[0] t^3 <= c[0] h^3: rounding of the values). Body-frame rows are no longer
+    tabulated (they are the chassis-axes rows turned by the tabulated R)."""
+    tables = corner(model_name).tables
+    nodes = tables.nodes
+    for field in ("length", "eom"):
+        ours = Spline(nodes.s, nodes.u, getattr(nodes, field)).c
         theirs = scipy_interpolate.CubicSpline(nodes.s, getattr(nodes, field), axis=0).c
         for k in range(4):
             assert_close(ours[k], theirs[k], what=f"{model_name} {field} c[{k}]")
+    h = nodes.s[1] - nodes.s[0]
+    inside = np.concatenate([nodes.s[:-1] + f * h for f in (0.0, 0.13, 0.5, 0.91, 1.0)]
+                            + [[nodes.s[0] - 0.3 * h, nodes.s[-1] + 0.3 * h]])
+    for field, spline in (("rows", tables.rows), ("r", tables.r), ("R", tables.R)):
+        theirs = scipy_interpolate.CubicSpline(nodes.s, getattr(nodes, field), axis=0)
+        assert spline.lazy
+        assert_close(spline.y, getattr(nodes, field), rtol=0.0, what=f"{model_name} {field} values")
+        assert_close(spline.d, theirs(nodes.s, 1), what=f"{model_name} {field} slopes")
+        ours = []
+        for s in inside:
+            i, t = spline.interval(float(s))
+            c = spline.coefficients(i)
+            ours.append(((c[0] * t + c[1]) * t + c[2]) * t + c[3])
+        assert_close(np.array(ours), theirs(inside), what=f"{model_name} {field} pieces")
 
 
 def test_two_points_give_the_straight_line():

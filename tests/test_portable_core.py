@@ -225,7 +225,8 @@ def run_child(python, jsons, npzs, timeout=120):
 
 
 def assert_same_numbers(child, parent, rtol):
-    """Each output within rtol of its largest magnitude over the run (floor 1e-9 in its unit)."""
+    """Each output within rtol of its largest magnitude over the run (floor 1e-9 in its unit; the
+    travel actuator, zero in theory in free motion, against the largest joint force)."""
     assert child.keys() == parent.keys()
     for key, ref in parent.items():
         got = child[key]
@@ -235,6 +236,10 @@ def assert_same_numbers(child, parent, rtol):
             rows_got = got[what] if what == "outputs" else [got[what]]
             rows_ref = ref[what] if what == "outputs" else [ref[what]]
             scale = [max(1e-9, max(abs(r[j]) for r in rows_ref)) for j in range(len(rows_ref[0]))]
+            if what == "outputs":  # zero-in-theory outputs against the largest of their kind
+                for j, name in enumerate(ref["names"]):
+                    if name == "travel_actuator.force":
+                        scale[j] = max(scale[k] for k, n in enumerate(ref["names"]) if ".force." in n)
             for row_got, row_ref in zip(rows_got, rows_ref):
                 for j, (a, b) in enumerate(zip(row_got, row_ref)):
                     name = ref["names"][j] if what == "outputs" else f"scalar {j}"

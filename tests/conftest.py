@@ -42,7 +42,7 @@ def model_name(request):
 def fmus(tmp_path_factory):
     """name -> Fmu (tests/fmu_helpers.py) for the three models, plus "double_wishbone.again" (a
     second build of the same model into another folder), built once per session for every test
-    module (a few seconds)."""
+    module (about 30 s: a steered model's travel x rack tables take several seconds)."""
     from fmu_helpers import unpack
     from suspension_fmu.build import build_fmu
 

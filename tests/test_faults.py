@@ -83,8 +83,13 @@ def pair(fmu):
 # -- absurd but finite values ------------------------------------------------------------------
 
 @pytest.mark.parametrize("name, value", [("wheel.spin", 1e300), ("tyre.Fx", 1.797e308),
-                                         ("chassis.heave.v", 1e307), ("road.dz", -1e300),
-                                         ("wheel.spin_acc", 1e20), ("tyre.Fy", -1e9)])
+                                         ("chassis.vel.z", 1e307), ("road.dz", -1e300),
+                                         ("wheel.spin_acc", 1e20), ("tyre.Fy", -1e9),
+                                         ("chassis.angvel.z", 150.0), ("chassis.angvel.x", -1e3),
+                                         ("chassis.pitch", 1.6), ("chassis.pitch", -1.6),
+                                         ("chassis.angacc.y", 2e4), ("chassis.acc.x", -1e5),
+                                         ("chassis.pos.z", 1e5), ("wheel_load.force.z", 1e6),
+                                         ("wheel_load.moment.y", -1e300)])
 def test_absurd_input_is_refused_and_changes_nothing(pair, name, value):
     fmu = pair.fmu
     pair.both(H, 10)
@@ -94,6 +99,99 @@ def test_absurd_input_is_refused_and_changes_nothing(pair, name, value):
             name, f"{value:.6g}", f"{side} {float(limit):.6g}")
     rows = pair.both(H, 20, k0=10)
     assert np.all(np.isfinite(rows))
+
+
+@pytest.mark.parametrize("name, value", [("chassis.angvel.z", math.nan),
+                                         ("chassis.angvel.z", -math.inf),
+                                         ("chassis.pitch", math.nan), ("chassis.yaw", math.inf),
+                                         ("wheel_load.force.x", math.nan)])
+def test_non_finite_chassis_input_is_refused_and_changes_nothing(pair, name, value):
+    fmu = pair.fmu
+    pair.both(H, 10)
+    refused(pair.logger, lambda: pair.main.setReal([fmu.vr[name]], [value]), name, str(value),
+            "finite")
+    pair.both(H, 20, k0=10)
+
+
+STEERED = ("double_wishbone", "hmmwv_front")
+
+
+@pytest.fixture(params=STEERED)
+def steered_fmu(request, fmus):
+    return fmus[request.param]
+
+
+@pytest.mark.parametrize("side", ["min", "max"])
+def test_rack_beyond_the_models_range_is_refused_before_and_after_initialization(steered_fmu, side):
+    """steering.rack's range is the model file's [steering] range: beyond it, fmi2Error naming
+    the variable, the value and the limit; before initialization the start stands, after it
+    nothing changes."""
+    fmu = steered_fmu
+    limit = float(getattr(var(fmu, "steering.rack"), side))
+    bad = limit + (0.001 if side == "max" else -0.001)
+    words = ["steering.rack", f"{bad:.6g} m",
+             f"{'maximum' if side == 'max' else 'minimum'} {limit:.6g} m"]
+    logger = Logger()
+    early = instantiate(fmu, "rack_early", logger)
+    try:
+        refused(logger, lambda: early.setReal([fmu.vr["steering.rack"]], [bad]), *words)
+        early.setReal([fmu.vr["steering.rack"]], [limit])  # the limit itself is in range
+        initialize(early, fmu)
+        assert early.getReal([fmu.vr["steering.rack"]]) == [limit]
+    finally:
+        early.freeInstance()
+    pair = Pair(fmu, {"steering.rack": 0.5 * limit}, name="rack")
+    try:
+        pair.both(H, 10)
+        refused(pair.logger, lambda: pair.main.setReal([fmu.vr["steering.rack"]], [bad]), *words)
+        vrs = [fmu.vr["road.z"], fmu.vr["steering.rack"]]  # all or nothing: no road.z either
+        refused(pair.logger, lambda: pair.main.setReal(vrs, [0.01, bad]), *words)
+        pair.both(H, 20, k0=10)
+    finally:
+        pair.free()
+
+
+def test_rack_driven_out_of_range_by_a_step_is_refused_and_changes_nothing(steered_fmu):
+    """The rack held with its velocity (0.8 m/s from 5 mm inside the range) leaves the range
+    in the step from 6 ms: fmi2Error naming the rack, its value and the limit; the state and
+    the outputs are as before the step, the master slows the rack and goes on exactly as an
+    instance that never tried, and after fmi2Reset the instance runs as a fresh one."""
+    fmu = steered_fmu
+    hi = float(var(fmu, "steering.rack").max)
+    start = {"steering.rack": hi - 0.005, "steering.rack_v": 0.8}
+    pair = Pair(fmu, start, name="rack_step")
+    fresh = None
+    try:
+        pair.both(H, 6)
+        before = outputs(pair.main, fmu)
+        refused(pair.logger,
+                lambda: pair.main.doStep(currentCommunicationPoint=6 * H, communicationStepSize=H),
+                "fmi2DoStep", "t = 0.006 s", f"rack {hi:+.6g}", "beyond the rack range",
+                f"{hi:+.6g} m)")
+        assert outputs(pair.main, fmu).tobytes() == before.tobytes()
+        for s in (pair.main, pair.shadow):
+            s.setReal([fmu.vr["steering.rack_v"]], [0.0])
+        rows = pair.both(H, 20, k0=6)
+        assert np.all(np.isfinite(rows))
+        pair.main.reset()
+        fresh = instantiate(fmu, "rack_step_fresh")
+        for s in (pair.main, fresh):
+            initialize(s, fmu, start)
+        a, b = run(pair.main, fmu, H, 6, ROAD), run(fresh, fmu, H, 6, ROAD)
+        assert a.tobytes() == b.tobytes()
+        for s in (pair.main, fresh):  # the same refusal again
+            with pytest.raises(FMICallException):
+                s.doStep(currentCommunicationPoint=6 * H, communicationStepSize=H)
+        assert outputs(pair.main, fmu).tobytes() == outputs(fresh, fmu).tobytes()
+    finally:
+        pair.free()
+        if fresh is not None:
+            fresh.freeInstance()
+
+
+def test_rack_inputs_do_not_exist_on_an_unsteered_corner(fmus):
+    fmu = fmus["swing_arm"]
+    assert not [name for name in fmu.vr if name.startswith("steering.")]
 
 
 def test_every_input_and_parameter_declares_a_range(fmu):
@@ -167,14 +265,16 @@ def test_refused_multi_value_set_changes_nothing(pair):
 
 
 def test_road_reach_is_judged_on_the_whole_call(pair):
-    """Road and chassis heave set together: the reach depends on both, not on their order."""
+    """Road height and chassis height (chassis.pos.z, the heave input before the 6-DOF
+    interface) set together: the reach depends on both, not on their order."""
     fmu = pair.fmu
     s_max = float(var(fmu, "initial.travel").max)
-    road, heave = s_max + 0.05, 0.1  # the road alone is beyond reach, with the heave it is not
-    vr_road, vr_heave = fmu.vr["road.z"], fmu.vr["chassis.heave.z"]
+    # the road alone is beyond reach, with the chassis 0.1 m higher it is not
+    road, height = s_max + 0.05, fmu.start("chassis.pos.z") + 0.1
+    vr_road, vr_height = fmu.vr["road.z"], fmu.vr["chassis.pos.z"]
     refused(pair.logger, lambda: pair.main.setReal([vr_road], [road]), "road.z", f"{s_max:.6g}")
-    for s, order in ((pair.main, [(vr_road, road), (vr_heave, heave)]),
-                     (pair.shadow, [(vr_heave, heave), (vr_road, road)])):
+    for s, order in ((pair.main, [(vr_road, road), (vr_height, height)]),
+                     (pair.shadow, [(vr_height, height), (vr_road, road)])):
         s.setReal([vr for vr, _ in order], [v for _, v in order])
     a = run(pair.main, fmu, H, 5)
     b = run(pair.shadow, fmu, H, 5)
@@ -335,7 +435,9 @@ def test_state_holds_every_variable(dw):
         initialize(slave, dw)
         header, content = _payload(slave.serializeFMUstate(slave.getFMUstate()))
         assert len(content["values"]) == len(dw.md.modelVariables)
-        assert content["corner"] is not None and content["ground_z"] is not None
+        assert content["format"] == 2  # 2: the 6-DOF chassis, the rack and the wheel load
+        assert content["corner"] is not None and content["ride_height"] is not None
+        assert content["ride_height"] == dw.start("chassis.pos.z")  # built-in tyre as shipped
     finally:
         slave.freeInstance()
 

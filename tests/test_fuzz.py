@@ -168,7 +168,10 @@ class Model:
 
 # -- values -------------------------------------------------------------------------------------
 
-NOMINAL = {"m": 0.01, "m/s": 0.1, "m/s2": 2.0, "rad/s": 30.0, "rad/s2": 50.0, "N": 1500.0}
+NOMINAL = {"m": 0.01, "m/s": 0.1, "m/s2": 2.0, "rad": 0.05, "rad/s": 30.0, "rad/s2": 50.0,
+           "N": 1500.0, "N.m": 50.0}
+# inputs whose plausible scale is not their unit's: a chassis turns slower than a wheel spins
+NOMINAL_BY_PREFIX = {"chassis.angvel.": 1.0, "chassis.angacc.": 10.0, "chassis.vel.": 10.0}
 MAX_STEPS = (1e-3, 5e-4, 2e-3, 1e-2, 2.5e-4)
 
 
@@ -187,9 +190,10 @@ def good_value(var: Var):
         return st.sampled_from(MAX_STEPS)
     if var.name == "initial.equilibrium":
         return st.sampled_from([1.0, 0.0])
-    if var.causality == "input":
-        scale = NOMINAL.get(var.unit, 1.0)
-        a, b = _clip(-scale, scale, var)
+    if var.causality == "input":  # about the start (chassis.pos.z: the ride height, else 0)
+        scale = next((x for prefix, x in NOMINAL_BY_PREFIX.items() if var.name.startswith(prefix)),
+                     NOMINAL.get(var.unit, 1.0))
+        a, b = _clip(s - scale, s + scale, var)
     elif var.name.startswith("hardpoints."):
         a, b = _clip(s - 0.003, s + 0.003, var)
     elif s > 0:

@@ -38,6 +38,7 @@ import numpy as np
 import pytest
 
 from conftest import MODEL_NAMES
+from fmu_helpers import held_motion
 
 ROOT = Path(__file__).resolve().parents[1]
 HOST_SOURCE = ROOT / "tests" / "host" / "fmi_host.c"
@@ -47,7 +48,17 @@ if shutil.which(CC) is None:
 
 FULL = os.environ.get("SUSPENSION_FMU_HOST_MATRIX", "") == "full"
 STOP, H = 0.2, 1e-3
-START = {"road.z": 0.01, "initial.equilibrium": 0.0}  # released out of equilibrium: a transient
+# Released out of equilibrium (a transient) with the whole interface held with its rates
+# (fmu_helpers.held_motion: a turning chassis whose roll and pitch rates grow, a rising road, a
+# wheel spinning up, a tyre force, a wheel load, a moving rack): the 6-DOF frames and the
+# travel x rack tables run on every interpreter of the matrix.
+START = {"road.z": 0.01, "initial.equilibrium": 0.0}
+
+
+def start_values(fmu) -> dict:
+    return {**START, **held_motion(fmu)}
+
+
 NOWHERE = "/nonexistent/suspension-fmu-build-venv/bin/python"
 PYTHON_VAR = "SUSPENSION_FMU_PYTHON"
 
@@ -165,9 +176,9 @@ def clean_env(**extra) -> dict:
 
 
 def run_host(hosts, fmu, folder: Path, env: dict, vrs, tag: str):
-    """fmi_host on `folder` (an unzipped FMU of `fmu`), START values, outputs `vrs` (<= 64)."""
+    """fmi_host on `folder` (an unzipped FMU of `fmu`), start_values(fmu), outputs `vrs` (<= 64)."""
     out = folder.parent / f"{folder.name}.{tag}.csv"
-    assignments = [f"{fmu.vr[name]}={value!r}" for name, value in START.items()]
+    assignments = [f"{fmu.vr[name]}={value!r}" for name, value in start_values(fmu).items()]
     return subprocess.run(
         [str(hosts["fmi_host"]), "-q", "-o", ",".join(map(str, vrs)), str(folder), fmu.id,
          fmu.guid, str(STOP), str(H), str(out), *assignments],

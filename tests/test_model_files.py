@@ -126,7 +126,7 @@ def test_a_locked_mechanism_is_rejected(tmp_path):
 
 DW = (MODELS / "double_wishbone.toml").read_text()
 DW_AXIS = 'axis  = { value = [0.0, 1.0, 0.0], unit = "1", source = "assumed: a transverse steering rack'
-DW_MIN = 'min   = { value = -0.073, unit = "m",'
+DW_MIN = 'min   = { value = -0.055, unit = "m",'
 DW_MOUNT = 'mount = { value = [0.0, 0.0, 0.2907], unit = "m",'
 
 STEERING_CASES = [
@@ -156,16 +156,16 @@ STEERING_CASES = [
      [r"steering\.axis\]", "None"]),
     ("rack range not below zero",
      lambda t: edit(t, DW_MIN, 'min   = { value = 0.0, unit = "m",'),
-     [r"\[steering\] = \(0\.0, 0\.073\)", "min < 0 < max"]),
+     [r"\[steering\] = \(0\.0, 0\.055\)", "min < 0 < max"]),
     ("rack range upside down",
-     lambda t: edit(t, 'max   = { value =  0.073,', 'max   = { value = -0.08,'),
-     [r"\[steering\] = \(-0\.073, -0\.08\)", "min < 0 < max"]),
+     lambda t: edit(t, 'max   = { value =  0.055,', 'max   = { value = -0.08,'),
+     [r"\[steering\] = \(-0\.055, -0\.08\)", "min < 0 < max"]),
     ("rack range in degrees",
-     lambda t: edit(t, DW_MIN, 'min   = { value = -0.073, unit = "deg",'),
+     lambda t: edit(t, DW_MIN, 'min   = { value = -0.055, unit = "deg",'),
      [r"steering\.min\]\.unit", "'deg'", "a length takes one of"]),
     ("rack range without a source",
-     lambda t: edit(t, 'max   = { value =  0.073, unit = "m", source = "assumed: the same stroke',
-                    'max   = { value =  0.073, unit = "m", sauce = "assumed: the same stroke'),
+     lambda t: edit(t, 'max   = { value =  0.055, unit = "m", source = "assumed: the same stroke',
+                    'max   = { value =  0.055, unit = "m", sauce = "assumed: the same stroke'),
      [r"steering\.max\]", "'source' is missing"]),
     ("mount in the wrong unit",
      lambda t: edit(t, DW_MOUNT, DW_MOUNT.replace('"m"', '"1"')),
@@ -190,7 +190,7 @@ def test_bad_steering_or_mount_is_rejected_with_its_rule(tmp_path, label, change
 
 def test_the_shipped_models_steering_and_mount():
     dw = load_model(MODELS / "double_wishbone.toml", check_equations=False)
-    assert dw.steering == Steering(joint="tierod", axis=(0.0, 1.0, 0.0), travel=(-0.073, 0.073),
+    assert dw.steering == Steering(joint="tierod", axis=(0.0, 1.0, 0.0), travel=(-0.055, 0.055),
                                    description=dw.steering.description)
     assert dw.joints[dw.steering.joint].other_point == "tierod_chassis"
     assert dw.mount == (0.0, 0.0, 0.2907)
@@ -209,7 +209,7 @@ def test_steering_axis_is_normalised_and_mm_are_converted(tmp_path):
     path.write_text(text)
     steering = load_model(path, check_equations=False).steering
     assert steering.axis == pytest.approx((0.0, 0.6, 0.8), abs=1e-15)
-    assert steering.travel == pytest.approx((-0.05, 0.073), abs=1e-15)
+    assert steering.travel == pytest.approx((-0.05, 0.055), abs=1e-15)
 
 
 def test_unknown_keys_in_steering_are_ignored_like_elsewhere(tmp_path):

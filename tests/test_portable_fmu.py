@@ -1,7 +1,8 @@
 """The built FMUs run where Python and numpy are: no pythonfmu, no scipy, no project installed.
 
 The fmpy side of the target matrix (tests/test_hosts.py is the C-host side). Each FMU is
-simulated by `fmpy.simulate_fmu` over a 20 mm road step for 0.3 s in a child process:
+simulated by `fmpy.simulate_fmu` over a 20 mm road step for 0.3 s, the chassis turning and the
+rack moving (START_VALUES), in a child process:
 
 - of the build's own environment (the reference);
 - of a fresh venv of the same Python with only fmpy and numpy from PyPI: the child checks that
@@ -39,6 +40,12 @@ STOP_TIME = 0.3
 # an input point off the grid.
 STEP_TIME = 0.05
 STEP_HEIGHT = 0.02  # m
+# and the rest of the interface held with its rates from the start: a turning chassis whose
+# roll rate grows, a wheel spinning up, a tyre force, a wheel load, a moving rack (steered)
+START_VALUES = {"wheel.spin": 40.0, "wheel.spin_acc": 10.0, "chassis.vel.x": 12.0,
+                "chassis.acc.y": 4.0, "chassis.angvel.z": 0.4, "chassis.angacc.x": 0.5,
+                "chassis.pitch": -0.01, "tyre.Fx": 600.0, "wheel_load.force.y": 100.0}
+START_STEERED = {"steering.rack_v": 0.05}
 
 CHILD = textwrap.dedent('''
     """Simulate FMUs with fmpy over a road step; save the results; report what was importable."""
@@ -64,7 +71,7 @@ CHILD = textwrap.dedent('''
     out = Path(job["out"])
     for name, path in job["fmus"].items():
         result = fmpy.simulate_fmu(path, stop_time=job["stop_time"], output_interval=1e-3,
-                                   input=road)
+                                   input=road, start_values=job["start_values"][name])
         np.save(out / f"{name}.npy", result)
         report["results"][name] = str(out / f"{name}.npy")
     report["importable_after"] = importable()
@@ -77,7 +84,10 @@ def run_child(python, fmus, out):
     """Run CHILD with `python` (isolated: no PYTHONPATH, no user site, not the current folder)."""
     out.mkdir(parents=True, exist_ok=True)
     job = {"fmus": {name: str(fmus[name].path) for name in MODEL_NAMES}, "out": str(out),
-           "stop_time": STOP_TIME, "step_time": STEP_TIME, "step_height": STEP_HEIGHT}
+           "stop_time": STOP_TIME, "step_time": STEP_TIME, "step_height": STEP_HEIGHT,
+           "start_values": {name: {**START_VALUES,
+                                   **(START_STEERED if "steering.rack" in fmus[name].vr else {})}
+                            for name in MODEL_NAMES}}
     env = {k: v for k, v in os.environ.items() if not k.startswith("PYTHON")}
     done = subprocess.run([str(python), "-I", "-c", CHILD, json.dumps(job)], capture_output=True,
                           text=True, timeout=300, cwd=out, env=env)

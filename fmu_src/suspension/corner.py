@@ -207,9 +207,11 @@ class Corner:
         self.output_names = self._output_names()
         self.inputs = dict.fromkeys(INPUTS, 0.0)
         self._held = self._top_u = None
-        self.static_tyre_load = self._static_tyre_load()
         if ride_height is None:
+            self.static_tyre_load = self._static_tyre_load()
             ride_height = -(self.z_wc0 - self.radius + self.static_tyre_load / self.k_t)
+        else:  # a restored state: its tunables may no longer carry the corner at design, and need not
+            self.static_tyre_load = (self.radius - self.z_wc0 - float(ride_height)) * self.k_t
         self.ride_height = float(ride_height)
         self.inputs["pos_z"] = self.ride_height
         self.t, self.s, self.sd = 0.0, 0.0, 0.0

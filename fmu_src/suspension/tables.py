@@ -222,18 +222,17 @@ class RackWeights:
         lam[0] *= 0.5
         lam[-1] *= 0.5
         self.lam = lam
-        self.scale = 0.5 * (self.nodes[-1] - self.nodes[0]) if n > 1 else 1.0
+        self.at_node = {float(v): k for k, v in enumerate(self.nodes)}
 
     def __call__(self, u):
         if len(self.nodes) == 1:
             return np.ones(1)
-        d = (u - self.nodes) / self.scale
-        hit = np.flatnonzero(np.abs(d) < 1e-14)
-        if hit.size:
+        k = self.at_node.get(u)
+        if k is not None:  # on a node: the formula would divide by zero
             w = np.zeros(len(self.nodes))
-            w[hit[0]] = 1.0
+            w[k] = 1.0
             return w
-        w = self.lam / d
+        w = self.lam / (u - self.nodes)  # stable however close u comes to a node
         return w / w.sum()
 
 
@@ -334,8 +333,10 @@ class Tables:
         self.scalar_spline = Spline(s, u, scalars)
         c = self.scalar_spline.c
         # (interval) -> (4, rack nodes * scalars), for one contraction per stage
-        self.coef_blocks = [np.ascontiguousarray(c[:, i].reshape(4, -1)) for i in range(c.shape[1])]
+        self.coef_blocks = [np.ascontiguousarray(c[:, i, 0] if not self.steered else c[:, i].reshape(4, -1))
+                            for i in range(c.shape[1])]
         self.n_scalars = scalars.shape[-1]
+        self._scalar_blocks, self._scalar_u, self._last_u, self._repeats = {}, None, None, 0
         self.coef = None
         if not self.steered:
             # Plain-float copy for the light integrator: per interval, per scalar, (a, b, c, d).
@@ -356,10 +357,21 @@ class Tables:
         the wheel's angular velocity per unit travel speed and per unit rack speed, and the
         wheel carrier's rotation matrix (9, by rows)."""
         i, t = self.scalar_spline.interval(s)
-        values = np.dot((t * t * t, t * t, t, 1.0), self.coef_blocks[i])
         if not self.steered:
-            return values.tolist()
-        return np.dot(self.scalar_spline.weights(u), values.reshape(-1, self.n_scalars)).tolist()
+            return np.dot((t * t * t, t * t, t, 1.0), self.coef_blocks[i]).tolist()
+        if u != self._scalar_u:
+            if u != self._last_u:
+                self._last_u, self._repeats = u, 0
+            self._repeats += 1
+            if self._repeats < 3:  # the rack moves: contract afresh
+                values = np.dot((t * t * t, t * t, t, 1.0), self.coef_blocks[i])
+                return np.dot(self.scalar_spline.weights(u), values.reshape(-1, self.n_scalars)).tolist()
+            self._scalar_blocks, self._scalar_u = {}, u  # the rack stays: keep its blocks
+        block = self._scalar_blocks.get(i)
+        if block is None:
+            c = self.scalar_spline.c[:, i]  # (4, rack nodes, scalars)
+            block = self._scalar_blocks[i] = np.tensordot(self.scalar_spline.weights(u), c, axes=([0], [1]))
+        return np.dot((t * t * t, t * t, t, 1.0), block).tolist()
 
     def coefficients_at(self, u, interval):
         """Per scalar (a, b, c, d) of one travel interval at a fixed rack u: the light

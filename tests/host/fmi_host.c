@@ -15,9 +15,18 @@
  *   -n N            instantiate N instances of each FMU (default 1).
  *   -f DIR:ID:GUID  an additional FMU loaded into the same process and run in lock step with
  *                   the first one (same VR=VALUE, same -o); repeatable (at most 7).
- *   -r VR=VALUE     if a step returns fmi2Error: call fmi2Reset on every instance, apply these
- *                   values (after the VR=VALUE ones), and run the whole simulation again once;
- *                   the CSV then holds the re-run. Repeatable.
+ *   -i FILE         inputs per communication step: FILE has a header line "time,VR,VR,..."
+ *                   (at most 64 value references) and then one line "t,VALUE,VALUE,..." per
+ *                   step: before step n (from n * STEP) every instance gets the values of data
+ *                   line n in one fmi2SetReal call (all the VRs, in the header's order; the
+ *                   time column is for people and not read). Values are parsed by strtod (what
+ *                   "%.17g" or Python's repr writes reads back exactly). Without a line for a
+ *                   step (a shorter file) nothing is set before it.
+ *   -r VR=VALUE     if a call of the run returns fmi2Error (a start value's fmi2SetReal, the
+ *                   initialization, a step's fmi2SetReal or fmi2DoStep): call fmi2Reset on
+ *                   every instance and run the whole simulation again once, with these values
+ *                   applied after the VR=VALUE ones (a start value of the same VR is left out:
+ *                   -r replaces it); the CSV then holds the re-run. Repeatable.
  *   -k              keep the libraries loaded: do not dlclose them before exit.
  *   -b N            after the run, time N calls of fmi2GetReal(first -o VR) on the first
  *                   instance and print "bench fmi2GetReal: <ns> ns/call" to stdout.
@@ -165,6 +174,14 @@ typedef struct {
     char name[32];
 } Instance;
 
+/* The -i input file: nin value references, nrows rows of nin values each. */
+typedef struct {
+    fmi2ValueReference vr[MAX_VALUES];
+    int nin;
+    long nrows;
+    fmi2Real *values;
+} Inputs;
+
 static const char *STATUS_NAMES[] = {"fmi2OK", "fmi2Warning", "fmi2Discard",
                                      "fmi2Error", "fmi2Fatal", "fmi2Pending"};
 static int quiet_ok = 0;
@@ -235,9 +252,62 @@ static int parse_assignment(const char *s, fmi2ValueReference *vr, fmi2Real *val
     return 0;
 }
 
+/* Reads the -i file (see the top). Returns 0, or 1 with the reason on stderr. */
+static int read_inputs(const char *path, Inputs *in)
+{
+    FILE *f = fopen(path, "r");
+    char *line = NULL, *tok, *save = NULL, *end;
+    size_t cap = 0;
+    long allocated = 0;
+    if (!f) { perror(path); return 1; }
+    memset(in, 0, sizeof *in);
+    if (getline(&line, &cap, f) < 0 || strncmp(line, "time", 4)) {
+        fprintf(stderr, "fmi_host: %s: the first line must be \"time,VR,...\"\n", path);
+        fclose(f);
+        free(line);
+        return 1;
+    }
+    strtok_r(line, ",\r\n", &save);
+    while ((tok = strtok_r(NULL, ",\r\n", &save))) {
+        if (in->nin >= MAX_VALUES) {
+            fprintf(stderr, "fmi_host: %s: more than %d value references\n", path, MAX_VALUES);
+            fclose(f);
+            free(line);
+            return 1;
+        }
+        in->vr[in->nin++] = (fmi2ValueReference)strtoul(tok, NULL, 10);
+    }
+    while (getline(&line, &cap, f) >= 0) {
+        if (line[0] == '\n' || line[0] == '\0') continue;
+        if (in->nrows == allocated) {
+            allocated = allocated ? 2 * allocated : 1024;
+            in->values = realloc(in->values, (size_t)allocated * in->nin * sizeof(fmi2Real) + 1);
+            if (!in->values) { fprintf(stderr, "fmi_host: out of memory\n"); exit(1); }
+        }
+        save = NULL;
+        strtok_r(line, ",\r\n", &save); /* the time column */
+        for (int k = 0; k < in->nin; k++) {
+            tok = strtok_r(NULL, ",\r\n", &save);
+            double v = tok ? strtod(tok, &end) : 0.0;
+            if (!tok || end == tok) {
+                fprintf(stderr, "fmi_host: %s: data line %ld has fewer than %d values\n", path,
+                        in->nrows + 1, in->nin);
+                fclose(f);
+                free(line);
+                return 1;
+            }
+            in->values[in->nrows * in->nin + k] = v;
+        }
+        in->nrows++;
+    }
+    fclose(f);
+    free(line);
+    return 0;
+}
+
 static void usage(void)
 {
-    fprintf(stderr, "usage: fmi_host [-o VR,..] [-n N] [-f DIR:ID:GUID]... [-r VR=VALUE]... "
+    fprintf(stderr, "usage: fmi_host [-o VR,..] [-n N] [-i FILE] [-f DIR:ID:GUID]... [-r VR=VALUE]... "
                     "[-k] [-b N] [-q] FMU_DIR MODEL_IDENTIFIER GUID STOP_TIME STEP OUT_CSV "
                     "[VR=VALUE ...]\n");
 }
@@ -281,7 +351,7 @@ static int record(FILE *csv, double t, Instance *ins, int nins, const fmi2ValueR
 /* One complete run: initialize, record, step to stop_time. Returns 0 or an exit code. */
 static int simulate(FILE *csv, Instance *ins, int nins, const fmi2ValueReference *svr,
                     const fmi2Real *sval, int nset, const fmi2ValueReference *ovr, int nout,
-                    double stop, double step)
+                    double stop, double step, const Inputs *inputs)
 {
     int rc;
     long nsteps = (long)(stop / step + 0.5);
@@ -299,6 +369,12 @@ static int simulate(FILE *csv, Instance *ins, int nins, const fmi2ValueReference
     for (long n = 0; n < nsteps; n++) {
         /* communication points n * step, no accumulated rounding (as fmpy does) */
         double t = n * step, t_next = (n + 1) * step;
+        if (inputs && n < inputs->nrows)
+            for (int i = 0; i < nins; i++)
+                if ((rc = check("fmi2SetReal", &ins[i],
+                                ins[i].fmu->set_real(ins[i].c, inputs->vr, inputs->nin,
+                                                     &inputs->values[n * inputs->nin]))))
+                    return rc;
         for (int i = 0; i < nins; i++)
             if ((rc = check("fmi2DoStep", &ins[i],
                             ins[i].fmu->do_step(ins[i].c, t, t_next - t, 1))))
@@ -906,6 +982,8 @@ int main(int argc, char **argv)
     fmi2ValueReference rvr[MAX_VALUES];
     fmi2Real rval[MAX_VALUES];
     int argi = 1, rc = 0;
+    Inputs inputs;
+    const char *inputs_path = NULL;
 
     if (argc >= 2 && !strcmp(argv[1], "--replay")) return replay_main(argc - 2, argv + 2);
     memset(fmus, 0, sizeof fmus);
@@ -921,6 +999,8 @@ int main(int argc, char **argv)
                  tok = strtok_r(NULL, ",", &save))
                 ovr[nout++] = (fmi2ValueReference)strtoul(tok, NULL, 10);
             free(copy);
+        } else if (!strcmp(opt, "-i")) {
+            inputs_path = arg;
         } else if (!strcmp(opt, "-n")) {
             ncopies = atoi(arg);
         } else if (!strcmp(opt, "-f")) {
@@ -985,15 +1065,21 @@ int main(int argc, char **argv)
         }
     }
 
+    if (inputs_path && read_inputs(inputs_path, &inputs)) return 1;
     FILE *csv = fopen(out_path, "w");
     if (!csv) { perror(out_path); return 1; }
-    rc = simulate(csv, ins, nins, svr, sval, nset, ovr, nout, stop, step);
+    rc = simulate(csv, ins, nins, svr, sval, nset, ovr, nout, stop, step,
+                  inputs_path ? &inputs : NULL);
     if (rc == 3 && nreset > 0) {
         /* fmi2Error: reset every instance and run again with the replacement values. */
         fmi2ValueReference avr[2 * MAX_VALUES];
         fmi2Real aval[2 * MAX_VALUES];
         int n = 0;
-        for (int k = 0; k < nset; k++) { avr[n] = svr[k]; aval[n++] = sval[k]; }
+        for (int k = 0; k < nset; k++) {
+            int replaced = 0; /* a start value of a VR that -r gives is left out */
+            for (int j = 0; j < nreset; j++) replaced |= rvr[j] == svr[k];
+            if (!replaced) { avr[n] = svr[k]; aval[n++] = sval[k]; }
+        }
         for (int k = 0; k < nreset; k++) { avr[n] = rvr[k]; aval[n++] = rval[k]; }
         rc = 0;
         for (int i = 0; i < nins && !rc; i++)
@@ -1002,7 +1088,8 @@ int main(int argc, char **argv)
             fprintf(stderr, "RESET all instances; running again\n");
             fclose(csv);
             csv = fopen(out_path, "w");
-            rc = simulate(csv, ins, nins, avr, aval, n, ovr, nout, stop, step);
+            rc = simulate(csv, ins, nins, avr, aval, n, ovr, nout, stop, step,
+                          inputs_path ? &inputs : NULL);
         }
     }
     fclose(csv);
@@ -1021,6 +1108,7 @@ int main(int argc, char **argv)
     for (int i = 0; i < nins; i++) ins[i].fmu->free_instance(ins[i].c);
     if (!keep)
         for (int f = 0; f < nfmus; f++) dlclose(fmus[f].lib);
+    if (inputs_path) free(inputs.values);
     fprintf(stderr, "fmi_host: done, exit status %d\n", rc);
     return rc;
 }

@@ -458,7 +458,7 @@ class Corner:
         M = list(Me)
         fx, fy = hold.fx, hold.fy
         heading = None
-        if (fx or fy or details) and not self.external_tyre:
+        if (fx or fy) and not self.external_tyre:
             sign = self.spin_sign
             axis = (sign * sc[k + 6], sign * sc[k + 7], sign * sc[k + 8])
             xt = frames.cross(axis, n)

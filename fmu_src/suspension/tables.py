@@ -333,8 +333,7 @@ class Tables:
         self.scalar_spline = Spline(s, u, scalars)
         c = self.scalar_spline.c
         # (interval) -> (4, rack nodes * scalars), for one contraction per stage
-        self.coef_blocks = [np.ascontiguousarray(c[:, i, 0] if not self.steered else c[:, i].reshape(4, -1))
-                            for i in range(c.shape[1])]
+        self.coef_blocks = [np.ascontiguousarray(c[:, i, 0]) for i in range(c.shape[1])] if not self.steered else None
         self.n_scalars = scalars.shape[-1]
         self._scalar_blocks, self._scalar_u, self._last_u, self._repeats = {}, None, None, 0
         self.coef = None
@@ -359,14 +358,18 @@ class Tables:
         i, t = self.scalar_spline.interval(s)
         if not self.steered:
             return np.dot((t * t * t, t * t, t, 1.0), self.coef_blocks[i]).tolist()
+        # The rack weights first, then the travel polynomial, whether the interval's block at u
+        # is kept (the rack holds still) or not (it moves): the same arithmetic either way, so
+        # that results never depend on what was evaluated before (bit-identical replays).
         if u != self._scalar_u:
             if u != self._last_u:
                 self._last_u, self._repeats = u, 0
             self._repeats += 1
-            if self._repeats < 3:  # the rack moves: contract afresh
-                values = np.dot((t * t * t, t * t, t, 1.0), self.coef_blocks[i])
-                return np.dot(self.scalar_spline.weights(u), values.reshape(-1, self.n_scalars)).tolist()
-            self._scalar_blocks, self._scalar_u = {}, u  # the rack stays: keep its blocks
+            if self._repeats < 3:  # the rack moves: no point keeping blocks
+                c = self.scalar_spline.c[:, i]
+                block = np.tensordot(self.scalar_spline.weights(u), c, axes=([0], [1]))
+                return np.dot((t * t * t, t * t, t, 1.0), block).tolist()
+            self._scalar_blocks, self._scalar_u = {}, u
         block = self._scalar_blocks.get(i)
         if block is None:
             c = self.scalar_spline.c[:, i]  # (4, rack nodes, scalars)

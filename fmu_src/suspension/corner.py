@@ -36,17 +36,17 @@ MAX_INTERNAL_STEPS = 100_000
 EVENT_BISECTIONS = 12  # switch located to max_step / 4096
 DAMPER_REST = 1e-6  # m/s: damper direction changes slower than this are not located
 
-_CHASSIS = "chassis frame (the model file's origin)"
+_CHASSIS = "chassis-frame origin (the model file's origin)"
 # name: (unit, description)
 INPUTS = {
     "road_z": ("m", "road surface height under the tyre, world Z (the road is fixed to the ground)"),
     "road_dz": ("m/s", "rate of the road height under the tyre: over a communication step the road follows value + rate x time"),
     "spin": ("rad/s", "wheel spin rate about its axle, relative to the upright (positive rolling forward)"),
     "spin_acc": ("rad/s2", "rate of change of the wheel spin: over a communication step the spin follows value + rate x time"),
-    "pos_x": ("m", f"world X of the {_CHASSIS} origin"),
-    "pos_y": ("m", f"world Y of the {_CHASSIS} origin"),
-    "pos_z": ("m", f"world Z of the {_CHASSIS} origin (start: the ride height at which the corner rests at design travel on a road at world Z = 0)"),
-    "roll": ("rad", "chassis roll angle: chassis-to-world rotation R = Rz(yaw) Ry(pitch) Rx(roll)"),
+    "pos_x": ("m", f"world X of the {_CHASSIS}"),
+    "pos_y": ("m", f"world Y of the {_CHASSIS}"),
+    "pos_z": ("m", f"world Z of the {_CHASSIS} (start: the ride height at which the corner rests at design travel on a road at world Z = 0)"),
+    "roll": ("rad", "chassis roll angle: chassis-to-world rotation R = Rz(yaw) Ry(pitch) Rx(roll); over a communication step the orientation turns with angvel and angacc"),
     "pitch": ("rad", "chassis pitch angle: R = Rz(yaw) Ry(pitch) Rx(roll)"),
     "yaw": ("rad", "chassis yaw angle: R = Rz(yaw) Ry(pitch) Rx(roll)"),
     "vel_x": ("m/s", "absolute velocity of the chassis-frame origin, X component in chassis axes"),

@@ -110,6 +110,8 @@ def inputs(model, core_inputs, ride_height=0.0):
         # The core writes its units as the FMU does ("m/s2", "rad/s2").
         lo, hi = model.steering.travel if name == "steering.rack" else INPUT_RANGES[name]
         text = text[0].upper() + text[1:] + INPUT_NOTES.get(name, "")
+        if name == "steering.rack":
+            text += f" ({tuple(round(c, 6) for c in model.steering.axis)} in chassis axes; the same on a mirrored corner)"
         start = ride_height if name == "chassis.pos.z" else 0.0
         result.append(FmuVariable(name, "input", "continuous", unit, text, start=start, min=lo, max=hi))
     return result

@@ -178,6 +178,18 @@ def drive(slave: FMU2Slave, fmu: Fmu, h: float, n: int, inputs, k0: int = 0) -> 
     return np.array(rows)
 
 
+def drive_alone(fmu: Fmu, h: float, n: int, inputs, name="alone") -> np.ndarray:
+    """`simulate_alone` with `drive`: a fresh instance started at `inputs(0)`, driven n steps."""
+    slave = instantiate(fmu, name)
+    try:
+        initialize(slave, fmu, inputs(0))
+        rows = drive(slave, fmu, h, n, inputs)
+        slave.terminate()
+    finally:
+        slave.freeInstance()
+    return rows
+
+
 def steered(fmu: Fmu) -> bool:
     return "steering.rack" in fmu.vr
 

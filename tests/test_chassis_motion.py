@@ -20,6 +20,7 @@ origin), chassis axes.
 """
 
 import dataclasses
+import importlib.util
 import math
 import pathlib
 
@@ -271,13 +272,12 @@ def set_general_state(c, rng, **kw):
 
 # -- 1. heave only: the previous revision's outputs --------------------------------------------
 
-def heave_drive(t):
-    """tests/data/make_heave_reference.py's drive: road bump, chassis heave (z, v, a), spin."""
-    phase = np.clip((t - 0.05) / 0.08, 0.0, 1.0)
-    road = 0.04 * 0.5 * (1.0 - np.cos(2.0 * np.pi * phase))
-    w = 2.0 * np.pi * 3.0
-    heave = (0.01 * np.sin(w * t), 0.01 * w * np.cos(w * t), -0.01 * w * w * np.sin(w * t))
-    return road, heave, 40.0 + 100.0 * t, 100.0
+def heave_script():
+    """tests/data/make_heave_reference.py, which made the reference: its `drive`, `H`, `STEPS`."""
+    spec = importlib.util.spec_from_file_location("make_heave_reference", DATA / "make_heave_reference.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    return script
 
 
 def heave_regression(name):
@@ -291,11 +291,12 @@ def heave_regression(name):
     missing = [n for n in names if n not in c.output_names]
     assert not missing, f"outputs of b8e4168 that are gone: {missing}"
     c.set_state(travel=c.equilibrium())
-    h, got, times = 1e-3, [], []
-    for k in range(300):
+    script = heave_script()
+    h, got, times = script.H, [], []
+    for k in range(script.STEPS):
         t = k * h
-        road, (hz, hv, ha), spin, spin_acc = heave_drive(t)
-        road_next = heave_drive(t + h)[0]
+        road, (hz, hv, ha), spin, spin_acc = script.drive(t)
+        road_next = script.drive(t + h)[0]
         c.set_inputs({"road_z": road, "road_dz": (road_next - road) / h, "pos_z": c.ride_height + hz,
                       "vel_z": hv, "acc_z": ha, "spin": spin, "spin_acc": spin_acc})
         if k % 2 == 0:

@@ -32,7 +32,7 @@ from fmpy import read_model_description, simulate_fmu  # noqa: E402
 from fmpy.fmi1 import FMICallException  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
 
-from fmu_helpers import (FMI2_ERROR, Logger, chassis_motion, drive, initialize, instantiate,  # noqa: E402
+from fmu_helpers import (FMI2_ERROR, Logger, chassis_motion, drive, drive_alone, initialize, instantiate,  # noqa: E402
                          held_motion, outputs, road_step, run, simulate_alone, steered, unpack,
                          vdmcheck)
 from suspension_fmu.build import build_fmu  # noqa: E402
@@ -243,13 +243,7 @@ def test_c_host_gives_fmpys_outputs_bit_for_bit_with_the_full_interface(dw, c_ho
     file = write_inputs(tmp_path / "inputs.csv", dw, motion, n)
     start = [f"{dw.vr[name]}={float(value)!r}" for name, value in motion(0).items()]
     time, host = host_columns(c_host, dw, n * H, start, tmp_path, "full", options=("-i", str(file)))
-    slave = instantiate(dw, "full")
-    try:
-        initialize(slave, dw, motion(0))
-        ref = drive(slave, dw, H, n, motion)
-        slave.terminate()
-    finally:
-        slave.freeInstance()
+    ref = drive_alone(dw, H, n, motion, "full")
     assert host.shape == ref.shape == (n + 1, len(dw.outputs))
     np.testing.assert_array_equal(time, [k * H for k in range(n + 1)])
     assert np.ptp(column(dw, ref, "travel")) > 1e-2
@@ -612,13 +606,7 @@ def test_fmu_gives_the_cores_outputs_under_the_full_interface(dw):
     core directly agree to 1e-12 of each output's peak."""
     n = 500
     motion = chassis_motion(dw, H)
-    slave = instantiate(dw, "through")
-    try:
-        initialize(slave, dw, motion(0))
-        fmu_rows = drive(slave, dw, H, n, motion)
-        slave.terminate()
-    finally:
-        slave.freeInstance()
+    fmu_rows = drive_alone(dw, H, n, motion, "through")
     core_rows = core_outputs(dw, "double_wishbone", motion, n)
     assert fmu_rows.shape == core_rows.shape == (n + 1, len(dw.outputs))
     # the motion reaches every part of the interface

@@ -13,7 +13,7 @@ from fmpy.validation import validate_fmu
 import numpy as np
 import pytest
 
-from fmu_helpers import (MIRROR_INPUT_SIGNS, chassis_motion, drive, initialize, instantiate,
+from fmu_helpers import (MIRROR_INPUT_SIGNS, chassis_motion, drive_alone,
                          mirror_inputs, mirror_output_sign, unpack, vdmcheck)
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -80,14 +80,7 @@ def test_mirrored_fmu_under_mirrored_chassis_motion(left, right):
     assert left.outputs == right.outputs
 
     def simulate(fmu, inputs):
-        slave = instantiate(fmu, "mirror")
-        try:
-            initialize(slave, fmu, inputs(0))
-            rows = drive(slave, fmu, H, n, inputs)
-            slave.terminate()
-        finally:
-            slave.freeInstance()
-        return rows
+        return drive_alone(fmu, H, n, inputs, "mirror")
 
     a = simulate(left, motion)
     b = simulate(right, lambda k: mirror_inputs(motion(k)))

@@ -66,16 +66,20 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("label, change, patterns", CASES, ids=[c[0] for c in CASES])
-def test_bad_model_is_rejected_with_its_rule(tmp_path, label, change, patterns):
-    path = tmp_path / "bad_model.toml"
-    path.write_text(change(BASE))
+def assert_rejected(path, text, label, patterns):
+    """Loading `text` from `path` stops with a ModelError naming the file and every pattern."""
+    path.write_text(text)
     with pytest.raises(ModelError) as info:
         load_model(path)
     message = str(info.value)
     assert str(path) in message
     for pattern in patterns:
         assert re.search(pattern, message), f"{label}: {pattern!r} not in {message!r}"
+
+
+@pytest.mark.parametrize("label, change, patterns", CASES, ids=[c[0] for c in CASES])
+def test_bad_model_is_rejected_with_its_rule(tmp_path, label, change, patterns):
+    assert_rejected(tmp_path / "bad_model.toml", change(BASE), label, patterns)
 
 
 def test_the_base_model_itself_loads(tmp_path):
@@ -178,14 +182,7 @@ STEERING_CASES = [
 
 @pytest.mark.parametrize("label, change, patterns", STEERING_CASES, ids=[c[0] for c in STEERING_CASES])
 def test_bad_steering_or_mount_is_rejected_with_its_rule(tmp_path, label, change, patterns):
-    path = tmp_path / "bad_steering.toml"
-    path.write_text(change(DW))
-    with pytest.raises(ModelError) as info:
-        load_model(path)
-    message = str(info.value)
-    assert str(path) in message
-    for pattern in patterns:
-        assert re.search(pattern, message), f"{label}: {pattern!r} not in {message!r}"
+    assert_rejected(tmp_path / "bad_steering.toml", change(DW), label, patterns)
 
 
 def test_the_shipped_models_steering_and_mount():

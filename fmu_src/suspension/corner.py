@@ -221,7 +221,6 @@ class Corner:
         na, ne = self.na, self.ne
         self._L, self._Ls, self._Lu = na, na + ne, na + 2 * ne
         self._wc = na + 3 * ne  # wheel centre x, y; then rates per s (x, y), per u (x, y), spin axis
-        self._x_terms = self.tables.basis[1:]  # the load vector x: the basis without sdd
 
     # -- inputs and state -------------------------------------------------------------------
 
@@ -457,7 +456,6 @@ class Corner:
         F = [fz * n[0] + Fe[0], fz * n[1] + Fe[1], fz * n[2] + Fe[2]]
         M = list(Me)
         fx, fy = hold.fx, hold.fy
-        heading = None
         if (fx or fy) and not self.external_tyre:
             sign = self.spin_sign
             axis = (sign * sc[k + 6], sign * sc[k + 7], sign * sc[k + 8])
@@ -465,7 +463,6 @@ class Corner:
             norm = math.sqrt(frames.dot(xt, xt))
             xt = (xt[0] / norm, xt[1] / norm, xt[2] / norm)
             yt = frames.cross(n, xt)
-            heading = (xt, yt)
             rho = zw - zr
             for c in range(3):
                 F[c] += fx * xt[c] + fy * yt[c]
@@ -493,9 +490,8 @@ class Corner:
             bit *= 2
         if not details:
             return sc, x, regime
-        return sc, x, regime, {"u": u, "ud": ud, "n": n, "w": w, "dR": dR, "wc": wc, "v_rel": v_rel,
-                               "zw": zw, "zr": zr, "penetration": penetration, "fz": fz,
-                               "heading": heading}
+        return sc, x, regime, {"hold": hold, "u": u, "ud": ud, "w": w, "wc": wc, "v_rel": v_rel,
+                               "zr": zr, "penetration": penetration, "fz": fz}
 
     def _step(self, s, sd, a1, tau, h, hold):
         """One Runge-Kutta step (Butcher's 7-stage 6th order) from (s, sd) with s'' = a1.
@@ -688,7 +684,7 @@ class Corner:
     def _wheel_state(self, sc, x, more):
         """Wheel centre position and velocity, orientation, spin axis, angular velocity and the
         tyre's contact point, world axes."""
-        i, hold = self.inputs, self._hold()
+        i, hold = self.inputs, more["hold"]
         R = hold.R0
         wc, w, v_rel, v0 = more["wc"], more["w"], more["v_rel"], hold.v0
         px, py, pz = frames.apply(R, wc)

@@ -81,7 +81,7 @@ class Mechanism:
 
     def __init__(self, model):
         self.model = model
-        self.steering = getattr(model, "steering", None)
+        self.steering = model.steering
         self.body_names = list(model.bodies) + ([RACK_BODY] if self.steering else [])
         self.n = len(self.body_names)
         self.index = {name: i for i, name in enumerate(self.body_names)}

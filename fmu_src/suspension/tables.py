@@ -133,7 +133,6 @@ def _rack_error(mech, s, u, columns, extra, tick):
         row_peak = np.abs(rows).max(axis=(0, 2))
         row_peak = np.maximum(row_peak, 1e-6 * row_peak.max())
         eom_peak = np.maximum(np.abs(eom).max(axis=0), 1e-6 * np.abs(eom).max())
-        guess = columns[0][i].pose
         for ue in extra:
             nearest = min(range(len(u)), key=lambda k: abs(u[k] - ue))
             st = mech.analyse(float(s[i]), columns[nearest][i].pose, float(ue))
@@ -143,7 +142,6 @@ def _rack_error(mech, s, u, columns, extra, tick):
                         float((np.abs(w @ eom - st.eom) / eom_peak).max()),
                         float(np.abs(w @ wc - st.wheel_centre).max() / np.abs(wc).max()))
             tick()
-        del guess
     return worst
 
 
@@ -155,7 +153,7 @@ def row_names(model):
         rows += [f"{joint}.force.{c}" for c in "xyz"] + [f"{joint}.moment.{c}" for c in "xyz"]
     rows += [f"chassis.force.{c}" for c in "xyz"] + [f"chassis.moment.{c}" for c in "xyz"]
     rows.append("travel_actuator.force")
-    if getattr(model, "steering", None) is not None:
+    if model.steering is not None:
         rows.append("steering.rack_force")
     body_rows = []
     for joint in model.joints:
@@ -289,19 +287,21 @@ class Spline:
             return values[0]
         return np.tensordot(self.weights(u), values, axes=1)
 
+    def block(self, u, i):
+        """(4, ...) coefficients of travel interval i at rack u, the rack weights contracted
+        first. Kept while the rack stays at u (a held rack costs what an unsteered corner does);
+        the same arithmetic whether kept or not, so results never depend on what came before."""
+        if u != self._block_u:
+            self._blocks, self._block_u = {}, u
+        block = self._blocks.get(i)
+        if block is None:
+            block = self._blocks[i] = np.tensordot(self.weights(u), self.coefficients(i), axes=([0], [1]))
+        return block
+
     def dot(self, s, u, x):
-        """self(s, u) @ x (rows x basis tables). On a steered corner the interval's block at
-        rack u is kept while u stays: a corner steered and held costs what an unsteered one does."""
+        """self(s, u) @ x (rows x basis tables)."""
         i, t = self.interval(s)
-        if self.single:
-            c = self.coefficients(i)[:, 0] @ x
-        else:
-            if u != self._block_u:
-                self._blocks, self._block_u = {}, u
-            block = self._blocks.get(i)
-            if block is None:
-                block = self._blocks[i] = np.tensordot(self.weights(u), self.coefficients(i), axes=([0], [1]))
-            c = block @ x  # (4, rows)
+        c = (self.coefficients(i)[:, 0] if self.single else self.block(u, i)) @ x  # (4, rows)
         return ((c[0] * t + c[1]) * t + c[2]) * t + c[3]
 
 
@@ -335,7 +335,6 @@ class Tables:
         # (interval) -> (4, rack nodes * scalars), for one contraction per stage
         self.coef_blocks = [np.ascontiguousarray(c[:, i, 0]) for i in range(c.shape[1])] if not self.steered else None
         self.n_scalars = scalars.shape[-1]
-        self._scalar_blocks, self._scalar_u, self._last_u, self._repeats = {}, None, None, 0
         self.coef = None
         if not self.steered:
             # Plain-float copy for the light integrator: per interval, per scalar, (a, b, c, d).
@@ -358,30 +357,12 @@ class Tables:
         i, t = self.scalar_spline.interval(s)
         if not self.steered:
             return np.dot((t * t * t, t * t, t, 1.0), self.coef_blocks[i]).tolist()
-        # The rack weights first, then the travel polynomial, whether the interval's block at u
-        # is kept (the rack holds still) or not (it moves): the same arithmetic either way, so
-        # that results never depend on what was evaluated before (bit-identical replays).
-        if u != self._scalar_u:
-            if u != self._last_u:
-                self._last_u, self._repeats = u, 0
-            self._repeats += 1
-            if self._repeats < 3:  # the rack moves: no point keeping blocks
-                c = self.scalar_spline.c[:, i]
-                block = np.tensordot(self.scalar_spline.weights(u), c, axes=([0], [1]))
-                return np.dot((t * t * t, t * t, t, 1.0), block).tolist()
-            self._scalar_blocks, self._scalar_u = {}, u
-        block = self._scalar_blocks.get(i)
-        if block is None:
-            c = self.scalar_spline.c[:, i]  # (4, rack nodes, scalars)
-            block = self._scalar_blocks[i] = np.tensordot(self.scalar_spline.weights(u), c, axes=([0], [1]))
-        return np.dot((t * t * t, t * t, t, 1.0), block).tolist()
+        return np.dot((t * t * t, t * t, t, 1.0), self.scalar_spline.block(u, i)).tolist()
 
     def coefficients_at(self, u, interval):
         """Per scalar (a, b, c, d) of one travel interval at a fixed rack u: the light
         integrator's table row on a steered corner whose rack holds still."""
-        c = self.scalar_spline.c[:, interval]  # (4, rack nodes, scalars)
-        block = np.tensordot(self.scalar_spline.weights(u), c, axes=([0], [1]))  # (4, scalars)
-        return [tuple(col) for col in block.T.tolist()]
+        return [tuple(col) for col in self.scalar_spline.block(u, interval).T.tolist()]
 
     def body_frame_rows(self, s, u, rows):
         """Joint rows (chassis axes) resolved in each joint body's own frame (model `axes`)."""

@@ -98,7 +98,7 @@ def variables(model, core_inputs, ride_height=0.0):
 
 
 def steered(model):
-    return getattr(model, "steering", None) is not None
+    return model.steering is not None
 
 
 def inputs(model, core_inputs, ride_height=0.0):

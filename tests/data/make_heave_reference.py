@@ -1,8 +1,9 @@
 """Heave-only reference of revision b8e4168 (the corner before chassis motion in 6 DOF).
 
 Run at that revision (`git checkout b8e4168 && python tests/data/make_heave_reference.py`); it
-writes heave_b8e4168.npz, which tests/test_chassis_motion.py compares today's corner against:
-a bump under the tyre, a chassis heave motion and a spinning wheel, outputs every 2 ms.
+writes heave_b8e4168.npz, which tests/test_chassis_motion.py compares today's corner against,
+driven by this file's `drive`: a bump under the tyre, a chassis heave motion and a spinning
+wheel, outputs every 2 ms.
 """
 
 import pathlib

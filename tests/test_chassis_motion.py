@@ -280,6 +280,11 @@ def heave_script():
     return script
 
 
+def unscaled(m):
+    """The model with every spring table at scale 1."""
+    return m.replace(springs={k: dataclasses.replace(v, table_scale=1.0) for k, v in m.springs.items()})
+
+
 def heave_regression(name):
     """Run tests/data/make_heave_reference.py's drive on today's corner; returns (worst error as
     a fraction of the peak, kind-floored, the output where it is, the outputs, the reference)."""
@@ -287,6 +292,10 @@ def heave_regression(name):
     names = [str(n) for n in ref[f"{name}.names"]]
     expected = ref[f"{name}.values"]
     c = corner(name)
+    # b8e4168's model files had no spring table_scale (hmmwv_front's is 0.2736 since the vehicle's
+    # ride-height fix): the same data with the scale undone
+    c.set_force_laws(unscaled(c.model))
+    c = Corner(c.model, tables=c.tables)
     assert c.ride_height == pytest.approx(-float(ref[f"{name}.ground_z"]), abs=1e-10)
     missing = [n for n in names if n not in c.output_names]
     assert not missing, f"outputs of b8e4168 that are gone: {missing}"

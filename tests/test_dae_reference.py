@@ -491,7 +491,7 @@ def test_core_matches_the_6dof_reference_at_an_instant(name):
     ref = rd.reference(name)
     steered = ref.steering is not None
     R = rd.euler_matrix(0.03, -0.02, 0.4)
-    hold = rd.Hold(0.0, np.array([1.0, 2.0, ref.ride_height() + 0.01]), R, np.array([10.0, 0.5, 0.1]),
+    hold = rd.Hold(0.0, np.array([1.0, 2.0, ref.ride_height() - 0.02]), R, np.array([10.0, 0.5, 0.1]),
                    np.array([0.5, 3.0, 0.2]), np.array([0.1, -0.05, 0.3]), np.array([1.0, 0.5, -0.4]),
                    *((0.02, 0.1, 0.5) if steered else (0.0, 0.0, 0.0)), 40.0, 20.0, 0.03, 0.1, 800.0, -500.0)
     y = ref.initial_state(0.0, hold, 0.01, 0.1)

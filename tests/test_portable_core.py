@@ -225,8 +225,10 @@ def run_child(python, jsons, npzs, timeout=120):
 
 
 def assert_same_numbers(child, parent, rtol):
-    """Each output within rtol of its largest magnitude over the run (floor 1e-9 in its unit; the
-    travel actuator, zero in theory in free motion, against the largest joint force)."""
+    """Each output within rtol of its largest magnitude over the run (floor 1e-9 in its unit);
+    outputs zero in theory (the travel actuator in free motion, a spherical joint's moment, any
+    force or moment whose peak is below 1e-9 of the largest of its kind) against the largest
+    joint force or moment."""
     assert child.keys() == parent.keys()
     for key, ref in parent.items():
         got = child[key]
@@ -237,9 +239,15 @@ def assert_same_numbers(child, parent, rtol):
             rows_ref = ref[what] if what == "outputs" else [ref[what]]
             scale = [max(1e-9, max(abs(r[j]) for r in rows_ref)) for j in range(len(rows_ref[0]))]
             if what == "outputs":  # zero-in-theory outputs against the largest of their kind
-                for j, name in enumerate(ref["names"]):
-                    if name == "travel_actuator.force":
-                        scale[j] = max(scale[k] for k, n in enumerate(ref["names"]) if ".force." in n)
+                names = ref["names"]
+                largest = {kind: max(scale[k] for k, n in enumerate(names) if kind in n)
+                           for kind in (".force.", ".moment.")}
+                for j, name in enumerate(names):
+                    kind = next((k for k in largest if k in name), None)
+                    # the travel actuator in free motion, a spherical joint's moment: rounding
+                    # noise, which numpy versions sum in different orders
+                    if name == "travel_actuator.force" or (kind and scale[j] < 1e-9 * largest[kind]):
+                        scale[j] = largest[kind or ".force."]
             for row_got, row_ref in zip(rows_got, rows_ref):
                 for j, (a, b) in enumerate(zip(row_got, row_ref)):
                     name = ref["names"][j] if what == "outputs" else f"scalar {j}"

@@ -515,13 +515,19 @@ def _spring(name, raw, points, bodies, path):
             raise ModelError(f"{where(path, key)}.table.y = {y}: spring force must not decrease "
                              "with compression")
         tab = (tuple(x), tuple(y))
+    scale = 1.0
+    if "table_scale" in raw:
+        if tab is None:
+            raise ModelError(f"{where(path, key)}.table_scale: only a spring with a 'table' takes a scale")
+        scale = _positive(quantity(raw["table_scale"], "dimensionless", path, f"{key}.table_scale"),
+                          path, f"{key}.table_scale", "")
     bump = _stop(raw.get("bump_stop"), path, f"{key}.bump_stop")
     rebound = _stop(raw.get("rebound_stop"), path, f"{key}.rebound_stop")
     if bump and rebound and not bump.length < rebound.length:
         raise ModelError(f"{where(path, key)}: bump stop length {bump.length} m must be below "
                          f"rebound stop length {rebound.length} m")
-    return Spring(free_length=free, stiffness=stiffness, table=tab, bump_stop=bump,
-                  rebound_stop=rebound, **ends)
+    return Spring(free_length=free, stiffness=stiffness, table=tab, table_scale=scale,
+                  bump_stop=bump, rebound_stop=rebound, **ends)
 
 
 def _damping(raw, name, path, key):

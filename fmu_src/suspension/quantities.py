@@ -11,6 +11,7 @@ UNITS = {
     "N": ("force", 1.0),
     "N/m": ("stiffness", 1.0),
     "N*s/m": ("damping", 1.0),
+    "N*m": ("torque", 1.0),
     "m/s": ("velocity", 1.0),
     "m/s^2": ("acceleration", 1.0),
     "rad": ("angle", 1.0),

@@ -44,7 +44,7 @@ from suspension.tables import Nodes, Tables
 from . import interface, model_description, native, packaging
 from .fmi2slave import LOG_CATEGORIES
 
-ADAPTER_FILES = ("__init__.py", "fmi2slave.py", "slave.py", "interface.py", "variables.py")
+ADAPTER_FILES = ("__init__.py", "fmi2slave.py", "guards.py", "slave.py", "interface.py", "variables.py")
 DEFAULT_EXPERIMENT = {"startTime": 0.0, "stopTime": 1.0, "stepSize": 1e-3, "tolerance": 1e-6}
 CAPABILITIES = {
     "canHandleVariableCommunicationStepSize": True,
@@ -119,12 +119,14 @@ class {name}(SuspensionSlave):
 '''
 
 
-def build_fmu(model_path, dist, progress=print, mirrored=False):
+def build_fmu(model_path, dist, progress=print, mirrored=False, nodes=None):
     """Build `dist/<model name>.fmu` from a model file and return its path.
 
     `mirrored` builds the right-hand corner of a left-hand model file as `<name>_right.fmu`
     (the FMU carries the left data and a variant.json that tells the slave to mirror it).
     The slave script is written, never imported: building in a process that runs FMUs is safe.
+    `nodes`: the model's kinematic tables (tables.Nodes) if already solved, e.g. cached by the
+    vehicle build; solved here otherwise.
     """
     model_path = Path(model_path)
     model = load_model(model_path)
@@ -133,9 +135,10 @@ def build_fmu(model_path, dist, progress=print, mirrored=False):
         model = mirror(model, name=f"{model.name}_right")
         check_mechanism(model)
         variant = {"mirror": True, "name": model.name}
-    progress(f"{model.name}: solving kinematic tables")
     mech = Mechanism(model)
-    nodes = Nodes.solve(mech)
+    if nodes is None:
+        progress(f"{model.name}: solving kinematic tables")
+        nodes = Nodes.solve(mech)
     # The corner at rest on a road at world Z = 0: the start of chassis.pos.z, and the static
     # deflection that bounds the road's reach before an instance has built its corner.
     corner = Corner(model, tables=Tables(mech, nodes))

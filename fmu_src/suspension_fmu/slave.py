@@ -22,54 +22,12 @@ from pathlib import Path
 
 from . import interface
 from .fmi2slave import ERROR, Fmi2Slave
+from .guards import Refused, is_number, no_variables, checked, never_raises
 
 MODEL_FILE = "model.json"  # the parsed model file (model.toml beside it is for people)
 TABLES_FILE = "tables.npz"
 VARIANT_FILE = "variant.json"
 STATE_FORMAT = 2  # version of the JSON the FMU state serializes to (2: 6-DOF chassis, rack, wheel load)
-
-
-class Refused(Exception):
-    """A call refused for a bad value: the text names the thing, the value and the limit."""
-
-
-def never_raises(function):
-    """Callbacks end here: a refusal is logged as fmi2Error, so is any bug (with its type)."""
-    @functools.wraps(function)
-    def call(self, *args):
-        try:
-            return function(self, *args)
-        except Refused as exc:
-            self._error(str(exc))
-        except Exception as exc:  # noqa: BLE001 - pythonfmu must never see an exception
-            self._error(f"{function.__name__}: internal error {type(exc).__name__}: {exc}")
-        return self._refused_result(function.__name__, args)
-    return call
-
-
-def checked(var, value, function, ranged=True):
-    """`value` as a float within the variable's range, else Refused naming all three."""
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        raise Refused(f"{function}: {var.name} = {value!r}: not a number") from None
-    if not math.isfinite(value):
-        raise Refused(f"{function}: {var.name} = {value}: must be a finite number")
-    if ranged and var.min is not None and value < var.min:
-        raise Refused(f"{function}: {var.name} = {value:.6g} {var.unit}: below its minimum "
-                      f"{var.min:.6g} {var.unit}")
-    if ranged and var.max is not None and value > var.max:
-        raise Refused(f"{function}: {var.name} = {value:.6g} {var.unit}: above its maximum "
-                      f"{var.max:.6g} {var.unit}")
-    return value
-
-
-def _no_variables(name, function, kind):
-    """The callback `name` of a variable type the FMU does not have: always refused."""
-    def refuse(self, vrs, values=None):
-        raise Refused(f"{function}: this FMU has no {kind} variables (value references {list(vrs)})")
-    refuse.__name__ = refuse.__qualname__ = name  # never_raises picks the refused result by name
-    return never_raises(refuse)
 
 
 class SuspensionSlave(Fmi2Slave):
@@ -193,12 +151,12 @@ class SuspensionSlave(Fmi2Slave):
         self.fresh = True
 
     # The FMU has Real variables only (the shim refuses these calls before they get here).
-    get_integer = _no_variables("get_integer", "fmi2GetInteger", "Integer")
-    get_boolean = _no_variables("get_boolean", "fmi2GetBoolean", "Boolean")
-    get_string = _no_variables("get_string", "fmi2GetString", "String")
-    set_integer = _no_variables("set_integer", "fmi2SetInteger", "Integer")
-    set_boolean = _no_variables("set_boolean", "fmi2SetBoolean", "Boolean")
-    set_string = _no_variables("set_string", "fmi2SetString", "String")
+    get_integer = no_variables("get_integer", "fmi2GetInteger", "Integer")
+    get_boolean = no_variables("get_boolean", "fmi2GetBoolean", "Boolean")
+    get_string = no_variables("get_string", "fmi2GetString", "String")
+    set_integer = no_variables("set_integer", "fmi2SetInteger", "Integer")
+    set_boolean = no_variables("set_boolean", "fmi2SetBoolean", "Boolean")
+    set_string = no_variables("set_string", "fmi2SetString", "String")
 
     # -- building the corner ----------------------------------------------------------------
 
@@ -418,14 +376,14 @@ class SuspensionSlave(Fmi2Slave):
         if not (isinstance(values, list) and len(values) == len(spec)):
             return f"values: a list of {len(spec)} numbers expected"
         for i, (var, value) in enumerate(zip(spec, values)):
-            if not _is_number(value):
+            if not is_number(value):
                 return f"values[{i}] ({var.name}) = {value!r}: must be a finite number"
             try:  # validated like a set value; outputs are recomputed, so finite is enough
                 checked(var, value, f"values[{i}]", ranged=var.causality != "output")
             except Refused as exc:
                 return str(exc)
         for key in ("start_time",) + (("stop_time",) if state["stop_time"] is not None else ()):
-            if not (_is_number(state[key]) and math.isfinite(state[key])):
+            if not (is_number(state[key]) and math.isfinite(state[key])):
                 return f"{key} = {state[key]!r}: must be a finite number"
         snap = state["corner"]
         if snap is not None:
@@ -433,9 +391,9 @@ class SuspensionSlave(Fmi2Slave):
             if not (isinstance(snap, list) and len(snap) == n):
                 return f"corner: a list of {n} numbers expected (time, travel, rate, inputs)"
             for k, value in enumerate(snap):
-                if not (_is_number(value) and math.isfinite(value)):
+                if not (is_number(value) and math.isfinite(value)):
                     return f"corner[{k}] = {value!r}: must be a finite number"
-            if not (_is_number(state["ride_height"]) and math.isfinite(state["ride_height"])):
+            if not (is_number(state["ride_height"]) and math.isfinite(state["ride_height"])):
                 return f"ride_height = {state['ride_height']!r}: must be a finite number"
         return ""
 
@@ -458,7 +416,3 @@ class SuspensionSlave(Fmi2Slave):
         except Exception as exc:  # noqa: BLE001
             problem = f"the serialized FMU state cannot be read: {type(exc).__name__}: {exc}"
         return {"error": problem} if problem else state
-
-
-def _is_number(value):
-    return isinstance(value, (int, float)) and not isinstance(value, bool)

@@ -1,0 +1,278 @@
+"""The slave of a block FMU (chassis, tyre, driver): a thin adapter between FMI calls and a
+`vehicle.block.Block`.
+
+The generated script inside each block FMU subclasses `BlockSlave` and sets `block_class` to
+the block's class from the FMU's own vendored copy of the `vehicle` package. The block's data
+(the parsed data file) is `resources/block.json`. Variables are the block's signals, in order:
+value reference k is signal k. The fault policy is the corner's (README, "Faults"): every
+refused call returns fmi2Error with a message naming the thing, the value and the limit, and
+changes nothing.
+"""
+
+import json
+import math
+from pathlib import Path
+
+from .fmi2slave import ERROR, Fmi2Slave
+from .guards import Refused, checked, is_number, never_raises, no_variables
+from .variables import FmuVariable
+
+DATA_FILE = "block.json"
+STATE_FORMAT = 1  # version of the JSON a block FMU's state serializes to
+MAX_STEP = 100.0  # s: the longest communication step accepted (as the corner's)
+
+_CAUSALITY = {  # signal kind -> (causality, variability, initial)
+    "input": ("input", "continuous", None),
+    "output": ("output", "continuous", None),
+    "parameter": ("parameter", "tunable", "exact"),
+    "fixed": ("parameter", "fixed", "exact"),
+}
+
+
+def variables(signals):
+    """The FMU variables of a block's signals (value reference = position)."""
+    out = []
+    for s in signals:
+        causality, variability, initial = _CAUSALITY[s.kind]
+        is_output = s.kind == "output"
+        out.append(FmuVariable(s.name, causality, variability, s.unit, s.description,
+                               start=None if is_output else float(s.start), initial=initial,
+                               min=None if is_output else s.min, max=None if is_output else s.max))
+    return out
+
+
+class BlockSlave(Fmi2Slave):
+    """One block as an FMI 2.0 co-simulation slave."""
+
+    block_class = None  # set by the generated script: the vendored block class
+    _spec = None  # the variables, kept on the class for `_fmu_state_from_bytes`
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.data = json.loads((Path(self.resources) / DATA_FILE).read_text())
+        self.block = self.block_class(self.data)
+        self.spec = variables(self.block.signals)
+        type(self)._spec = self.spec
+        self.names = [v.name for v in self.spec]
+        self.outputs = [i for i, v in enumerate(self.spec) if v.causality == "output"]
+        self.values = [0.0 if v.start is None else v.start for v in self.spec]
+        self.initialized = False  # fmi2ExitInitializationMode succeeded
+        self.fresh = False  # output values match the block's state and inputs
+        self.time = 0.0
+        self.start_time, self.stop_time = 0.0, None
+
+    # -- errors -------------------------------------------------------------------------------
+
+    def _error(self, text):
+        self.log(text, ERROR)
+
+    def _refused_result(self, name, args):
+        if name.startswith("get_"):
+            n = len(args[0]) if args else 0
+            return {"get_real": [0.0] * n, "get_integer": [0] * n, "get_boolean": [False] * n,
+                    "get_string": [""] * n}[name]
+        if name == "do_step":
+            return False
+        if name == "_get_fmu_state":
+            return {"error": "the FMU state could not be taken"}
+        return None
+
+    # -- values -------------------------------------------------------------------------------
+
+    def _variable(self, vr, function):
+        if not (isinstance(vr, int) and 0 <= vr < len(self.spec)):
+            raise Refused(f"{function}: value reference {vr} does not exist (Real variables: "
+                          f"0..{len(self.spec) - 1})")
+        return self.spec[vr]
+
+    @never_raises
+    def set_real(self, vrs, values):
+        """All or nothing: every value is checked before the block sees any."""
+        changes = {}
+        for vr, value in zip(vrs, values):
+            var = self._variable(vr, "fmi2SetReal")
+            if var.causality == "output":
+                raise Refused(f"fmi2SetReal: {var.name} is an output and cannot be set")
+            value = checked(var, value, "fmi2SetReal")
+            if var.variability == "fixed" and self.initialized:
+                raise Refused(f"fmi2SetReal: {var.name} = {value:.6g} {var.unit} refused: a fixed "
+                              "parameter is set before initialization (or after fmi2Reset) only")
+            changes[vr] = value
+        before = {vr: self.block.values[self.names[vr]] for vr in changes}
+        try:
+            for vr, value in changes.items():
+                self.block.set(self.names[vr], value)
+        except ValueError as exc:
+            for vr, value in before.items():
+                self.block.values[self.names[vr]] = value
+            raise Refused(f"fmi2SetReal: {exc}") from None
+        for vr, value in changes.items():
+            self.values[vr] = value
+        self.fresh = False
+
+    @never_raises
+    def get_real(self, vrs):
+        for vr in vrs:
+            self._variable(vr, "fmi2GetReal")
+        if not self.fresh:
+            self._refresh()
+        result = [self.values[vr] for vr in vrs]
+        for vr, value in zip(vrs, result):
+            if not math.isfinite(value):
+                raise Refused(f"fmi2GetReal: {self.names[vr]} = {value} is not finite: the "
+                              "model left its valid range")
+        return result
+
+    def _refresh(self):
+        """Outputs from the block; before initialization from a start computed on the spot
+        (masters read outputs in initialization mode to propagate them)."""
+        if not self.initialized:
+            try:
+                self.block.initialize(self.start_time)
+            except ValueError as exc:
+                raise Refused(f"fmi2GetReal: the outputs cannot be computed before "
+                              f"initialization: {exc}") from None
+        out = self.block.outputs()
+        for vr in self.outputs:
+            self.values[vr] = float(out[self.names[vr]])
+        self.fresh = True
+
+    get_integer = no_variables("get_integer", "fmi2GetInteger", "Integer")
+    get_boolean = no_variables("get_boolean", "fmi2GetBoolean", "Boolean")
+    get_string = no_variables("get_string", "fmi2GetString", "String")
+    set_integer = no_variables("set_integer", "fmi2SetInteger", "Integer")
+    set_boolean = no_variables("set_boolean", "fmi2SetBoolean", "Boolean")
+    set_string = no_variables("set_string", "fmi2SetString", "String")
+
+    # -- FMI calls ----------------------------------------------------------------------------
+
+    @never_raises
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        if not math.isfinite(start_time):
+            raise Refused(f"fmi2SetupExperiment: startTime = {start_time}: must be a finite number")
+        if stop_time is not None and not (math.isfinite(stop_time) and stop_time >= start_time):
+            raise Refused(f"fmi2SetupExperiment: stopTime = {stop_time}: must be finite and not "
+                          f"before startTime = {start_time!r} s")
+        if tolerance is not None and not (math.isfinite(tolerance) and tolerance > 0.0):
+            raise Refused(f"fmi2SetupExperiment: tolerance = {tolerance}: must be positive and finite")
+        self.start_time, self.stop_time = float(start_time), stop_time
+        self.time = self.start_time
+        self.fresh = False
+
+    @never_raises
+    def enter_initialization_mode(self):
+        pass
+
+    @never_raises
+    def exit_initialization_mode(self):
+        try:
+            self.block.initialize(self.start_time)
+        except ValueError as exc:  # the instance stays in initialization mode
+            raise Refused(f"fmi2ExitInitializationMode: initialization failed: {exc}") from None
+        self.time = self.start_time
+        self.initialized = True
+        self.fresh = False
+
+    @never_raises
+    def terminate(self):
+        pass
+
+    @never_raises
+    def do_step(self, current_time, step_size):
+        if not self.initialized:
+            raise Refused("fmi2DoStep: cannot step: the FMU is not initialized")
+        if not (math.isfinite(current_time) and math.isfinite(step_size)):
+            raise Refused(f"fmi2DoStep at t = {current_time!r} s by {step_size!r} s: time and step "
+                          "must be finite numbers")
+        if abs(current_time - self.time) > 1e-9 * max(1.0, abs(self.time)):
+            raise Refused(f"fmi2DoStep at t = {current_time!r} s, but the FMU is at t = {self.time!r} s "
+                          "(restore a state to step from another time)")
+        if not 0.0 < step_size <= MAX_STEP:
+            raise Refused(f"fmi2DoStep: communication step {step_size!r} s: must be positive and at "
+                          f"most {MAX_STEP:g} s")
+        end = self.time + step_size
+        if self.stop_time is not None and end > self.stop_time * (1 + 1e-12) + 1e-12:
+            raise Refused(f"fmi2DoStep: a step to t = {end!r} s goes past the stop time "
+                          f"{self.stop_time!r} s given to fmi2SetupExperiment")
+        try:
+            self.block.step(self.time, step_size)
+        except ValueError as exc:
+            raise Refused(f"fmi2DoStep: step from t = {current_time:.6g} s by {step_size:.6g} s "
+                          f"refused: {exc}") from None
+        self.time = end
+        self.fresh = False
+        return True
+
+    # -- FMU state: every value, the times and the block's own state ---------------------------
+
+    @never_raises
+    def _get_fmu_state(self):
+        return {"format": STATE_FORMAT, "values": list(self.values), "time": self.time,
+                "start_time": self.start_time, "stop_time": self.stop_time,
+                "initialized": self.initialized,
+                "block": self.block.state() if self.initialized else None}
+
+    @never_raises
+    def _set_fmu_state(self, state):
+        problem = self.state_problem(self.spec, state)
+        if problem:
+            raise Refused(f"fmi2SetFMUstate: {problem}")
+        values = [float(v) for v in state["values"]]
+        block = self.block_class(self.data)  # a fresh block: nothing of the old one survives
+        try:
+            for var, value in zip(self.spec, values):
+                if var.causality != "output":
+                    block.set(var.name, value)
+            if state["initialized"]:
+                block.initialize(float(state["start_time"]))
+                block.restore(state["block"])
+        except (ValueError, KeyError, TypeError) as exc:
+            raise Refused(f"fmi2SetFMUstate: the state does not fit this FMU: {exc}") from None
+        self.block, self.values = block, values
+        self.time, self.start_time = float(state["time"]), float(state["start_time"])
+        self.stop_time, self.initialized = state["stop_time"], bool(state["initialized"])
+        self.fresh = False
+
+    @staticmethod
+    def state_problem(spec, state):
+        """What is wrong with a (deserialized) FMU state, naming the field; '' if nothing."""
+        if not isinstance(state, dict):
+            return f"the state is a {type(state).__name__}, not a JSON object"
+        if "error" in state:
+            return str(state["error"])
+        if state.get("format") != STATE_FORMAT:
+            return f"format = {state.get('format')!r}: this FMU reads state format {STATE_FORMAT}"
+        missing = {"values", "time", "start_time", "stop_time", "initialized", "block"} - set(state)
+        if missing:
+            return f"fields missing: {sorted(missing)}"
+        values = state["values"]
+        if not (isinstance(values, list) and len(values) == len(spec)):
+            return f"values: a list of {len(spec)} numbers expected"
+        for i, (var, value) in enumerate(zip(spec, values)):
+            if not is_number(value):
+                return f"values[{i}] ({var.name}) = {value!r}: must be a finite number"
+            try:
+                checked(var, value, f"values[{i}]", ranged=var.causality != "output")
+            except Refused as exc:
+                return str(exc)
+        for key in ("time", "start_time") + (("stop_time",) if state["stop_time"] is not None else ()):
+            if not (is_number(state[key]) and math.isfinite(state[key])):
+                return f"{key} = {state[key]!r}: must be a finite number"
+        return ""
+
+    @staticmethod
+    def _fmu_state_to_bytes(state):
+        try:
+            return json.dumps(state, allow_nan=False).encode("utf-8")
+        except Exception as exc:  # noqa: BLE001 - a state that cannot be written reads back as an error
+            return json.dumps({"error": f"the FMU state could not be serialized: {exc}"}).encode("utf-8")
+
+    @classmethod
+    def _fmu_state_from_bytes(cls, data):
+        """The state, or {"error": text}: the shim refuses the deserialization with that text."""
+        try:
+            state = json.loads(bytes(data).decode("utf-8"))
+        except Exception as exc:  # noqa: BLE001 - never raise into pythonfmu
+            return {"error": f"the serialized FMU state is not UTF-8 JSON: {type(exc).__name__}: {exc}"}
+        problem = cls.state_problem(cls._spec, state) if cls._spec else ""
+        return {"error": problem} if problem else state

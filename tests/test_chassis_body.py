@@ -320,7 +320,7 @@ def jacobi_toy(ratio, coupled, steps, h=1e-3):
                      "corners": {"c": [0.0, 0.0, 0.0]}, "gravity": 0.0})
     if coupled:
         for i in range(3):
-            block.set(f"coupling.mass.{i}{i}", m_c)
+            block.set(f"coupling.mass.m{i}{i}", m_c)
     f0 = np.array([800.0, -300.0, 500.0])
     block.initialize(0.0)
     a_given = np.zeros(3)  # the corner's acceleration input
@@ -394,7 +394,7 @@ def test_apparent_mass_stabilises_rotation_too(coupled):
         apparent = _point_mass_apparent(m, arm)
         for i in range(6):
             for j in range(i, 6):
-                block.set(f"coupling.mass.{i}{j}", apparent[i, j])
+                block.set(f"coupling.mass.m{i}{j}", apparent[i, j])
     block.initialize(0.0)
     a_given = np.zeros(3)
     h = 1e-3
@@ -438,7 +438,7 @@ def test_coupling_only_lags_by_a_step():
         block = chassis(initial__vel__x=10.0)
         if coupled:
             for i in range(6):
-                block.set(f"coupling.mass.{i}{i}", 300.0)
+                block.set(f"coupling.mass.m{i}{i}", 300.0)
         block.set("fl.force.z", 4000.0)
         block.initialize(0.0)
         return run(block, 0.5, h)[-1]
@@ -464,8 +464,8 @@ def test_state_restore_is_bit_identical():
 
     block = chassis(SKEW, initial__vel__x=15.0, initial__angvel__x=0.2, initial__yaw=3.1)
     for i in range(6):
-        block.set(f"coupling.mass.{i}{i}", 120.0)
-    block.set("coupling.mass.04", 30.0)
+        block.set(f"coupling.mass.m{i}{i}", 120.0)
+    block.set("coupling.mass.m04", 30.0)
     block.initialize(0.0)
     h = 0.004
     for k in range(100):

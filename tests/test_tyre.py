@@ -3,7 +3,26 @@
 Each check is against something the block does not compute: the Chrono data typed here, Rill's
 formulas written out again here by hand (load interpolation, the rational slip curve, the
 dynamic radius), closed forms of rigid-body mechanics (T / J, r x F, a mirror image), or
-exact invariants (zero force at rest, a stopped wheel staying stopped, bit-identical replay).
+exact invariants (zero force at rest, a stopped wheel staying stopped, bit-identical replay):
+
+- data: the file's numbers are Chrono's; every number has a unit and a source; bad files
+  (missing key, out of range, wrong unit, extra field, broken coupling) name file, key, value
+  and rule; the block re-checks a JSON dict;
+- pure rolling: Fz = k delta (+ damping, never pulling, zero in the air), r_D by hand, no slip
+  force but the rolling resistance's -f_r Fz;
+- slip curves: slope dF0(Fz) at small slip (loads 0.6..3 pn, by hand), FM at sM and FS beyond
+  sS at pn and 2 pn, friction scaling, a small side slip through the block settling to the hand
+  curve; combined slip inside the combined peak and opposite to the slip velocity;
+- frames and signs: a wheel yawed left gets Fy to the left and an aligning Mz that yaws it back;
+  the mirrored right wheel gives the mirrored loads; the carrier's rotation moves the contact
+  point; the wheel load is the contact forces moved to the centre (level road, and a cambered,
+  yawed wheel on a slope, by hand); the static wheel load;
+- spin: a free wheel keeps its spin, a driven one in the air spins up at T / J, the brake stops
+  and holds a wheel exactly, a braked wheel at rest on the road stays, a driven wheel on the road
+  settles where r_S Fx = T + My, J domega/dt = T + e.M; at rest on a level road every horizontal
+  force and moment is exactly zero for 2 s; at 0.5 m/s the default step agrees with a 20x finer;
+- state: restore gives a bit-identical continuation (also on a fresh block); a refused step
+  (the rim reached mid-step, a bad step size or axis) leaves the state as it was.
 """
 
 import json
@@ -60,7 +79,12 @@ def by_hand_rational(s, dF0, sM, FM):
 
 
 def by_hand_rolling_radius(fz, deflection):
-    lam = WEIGHTS[0] + (WEIGHTS[1] - WEIGHTS[0]) * (fz / PN - 1.0)
+    """r_D = lambda r0 + (1 - lambda) r_S, lambda linear in the load through the two weights,
+    held beyond the load where r0 - r_D = (1 - lambda(F)) F / c_z peaks:
+    d/dF [(1 - l1 - (l2 - l1)(F/pn - 1)) F] = 0  at  F = pn (1 + l2 - 2 l1) / (2 (l2 - l1))."""
+    l1, l2 = WEIGHTS
+    f_crit = PN * (1.0 + l2 - 2.0 * l1) / (2.0 * (l2 - l1))
+    lam = l1 + (l2 - l1) * (min(fz, f_crit) / PN - 1.0)
     return lam * R0 + (1.0 - lam) * (R0 - deflection)
 
 
@@ -86,7 +110,7 @@ def set_vector(tyre, name, v):
 
 
 def run(tyre, seconds, pos, vel, axis, each=None):
-    """Step for `seconds` with the wheel centre moving at `vel` from `pos` (world), spin axis
+    """Step for `seconds` with the wheel centre at `pos` + `vel` t (world, t the block's time), spin axis
     `axis`, the wheel's absolute angular velocity = spin * axis (a carrier that does not turn),
     as a corner gives them at each communication point. Returns the last outputs."""
     pos, vel, axis = (np.asarray(v, dtype=float) for v in (pos, vel, axis))
@@ -166,7 +190,7 @@ def write_variant(tmp_path, old, new):
      "load.pn_max.unit", ["'kN'", "['N']"]),
     ('damping   = { value = 3488.0, unit = "N*s/m", source = "Chrono',
      'damping   = { value = 3488.0, unit = "N*s/m", source = "", note = "Chrono', "lateral.damping",
-     ["value, unit, source"]),
+     ['source = "..." } and nothing else']),
     ("sS  = { value = [0.82534, 0.91309]", "sS  = { value = [0.3, 0.91309]", "lateral.sS",
      ["must exceed sM"]),
     ("rim_radius      = { value = 0.2095", "rim_radius      = { value = 0.5", "design.rim_radius",
@@ -246,6 +270,19 @@ def test_pure_rolling_has_no_slip_force_and_fz_is_k_delta(data):
     assert out["wheel.spin"] == pytest.approx(v / r_dyn, rel=2e-3)
 
 
+def test_rolling_radius_by_hand_and_never_growing_with_load(data):
+    tyre = make(data)
+    radii = []
+    for q in np.linspace(0.05, 3.5, 70):
+        tyre.set("wheel.pos.z", loaded_height(q * PN))
+        out = tyre.outputs()
+        assert out["tyre.rolling_radius"] == pytest.approx(
+            by_hand_rolling_radius(q * PN, out["tyre.deflection"]), rel=1e-12)
+        radii.append(out["tyre.rolling_radius"])
+    assert np.all(np.diff(radii) < 0.0)
+    assert R0 - radii[-1] < 3.5 * PN / CZ  # between r0 and the static radius
+
+
 def test_vertical_force_damping_and_lift_off(data):
     z = loaded_height(PN)
     tyre = make(data)
@@ -289,7 +326,7 @@ def test_small_lateral_slip_through_the_block(data):
     r_dyn = by_hand_rolling_radius(fz, R0 - z)
     v, side = 10.0, -0.005  # sliding to the right: s_y > 0, Fy > 0
     tyre = make(data, initial__spin=v / r_dyn, tyre__rolling_resistance=0.0)
-    out = run(tyre, 1.5, (0, 0, z), (v, side, 0), (0, 1, 0))
+    out = run(tyre, 2.0, (0, 0, z), (v, side, 0), (0, 1, 0))
     sy = -side / (v + 0.01)
     assert out["tyre.slip_lat"] == pytest.approx(sy, rel=1e-9)
     assert abs(out["tyre.slip_long"]) < 1e-12
@@ -346,6 +383,24 @@ def test_combined_slip_stays_inside_the_combined_curve_and_opposes_the_slip_velo
             slip_curve(0.05, *(p[k][0] for k in ("dF0", "sM", "FM", "sS", "FS")))[0], rel=1e-15)
 
 
+def test_the_carriers_rotation_moves_the_contact_point(data):
+    """wheel.angvel is the wheel's absolute angular velocity; without the spin it is the
+    carrier's w_c, whose point at the contact Q moves by w_c x (Q - C): a pitch rate q moves it
+    back by q r_S, a roll rate p sideways by p r_S (the rolling speed is r_D * spin)."""
+    z = loaded_height(PN)
+    spin, v, q, p = 20.0, 9.0, 0.7, -0.4
+    tyre = make(data, initial__spin=spin)
+    set_vector(tyre, "wheel.pos", (0.0, 0.0, z))
+    set_vector(tyre, "wheel.vel", (v, 0.0, 0.0))
+    set_vector(tyre, "wheel.angvel", (p, spin + q, 0.0))
+    out = tyre.outputs()
+    r_dyn = by_hand_rolling_radius(PN, R0 - z)
+    v_t = r_dyn * spin + 0.01
+    assert out["tyre.slip_long"] == pytest.approx(-((v - q * z) - r_dyn * spin) / v_t, rel=1e-12)
+    assert out["tyre.slip_lat"] == pytest.approx(-(p * z) / v_t, rel=1e-12)
+    assert out["tyre.slip_angle"] == pytest.approx(math.atan2(-p * z, v - q * z), rel=1e-12)
+
+
 # -- signs, frames, mirror ------------------------------------------------------------------------
 
 def yawed_axis(yaw):
@@ -361,6 +416,7 @@ def test_wheel_yawed_left_gets_a_force_to_the_left(data):
     set_vector(tyre, "wheel.pos", (0.0, 0.0, z))
     set_vector(tyre, "wheel.vel", (v, 0.0, 0.0))
     set_vector(tyre, "wheel.axis", yawed_axis(yaw))
+    set_vector(tyre, "wheel.angvel", tyre.spin * yawed_axis(yaw))  # a carrier that does not turn
     assert tyre.outputs()["tyre.slip_angle"] == pytest.approx(yaw, rel=1e-12)
     out = run(tyre, 1.0, (0, 0, z), (v, 0, 0), yawed_axis(yaw))
     assert out["tyre.slip_angle"] == pytest.approx(yaw, rel=1e-12)
@@ -412,12 +468,12 @@ def test_wheel_load_on_a_level_road_by_hand(data):
     tyre = make(data, initial__spin=25.0)
     out = run(tyre, 0.3, (0, 0, z), (10.0, 0.2, 0.0), (0, 1, 0))
     fx, fy, fz, mz, my = (out[k] for k in ("tyre.Fx", "tyre.Fy", "tyre.Fz", "tyre.Mz", "tyre.My"))
-    r = out_height = z  # contact on the road plane z = 0, straight below the centre
-    assert out["tyre.contact.z"] == 0.0 and out["tyre.contact.x"] == pytest.approx(0.3 * 10.0 + 0.0)
+    r = z  # the contact is on the road plane z = 0, straight below the centre
+    assert out["tyre.contact.z"] == 0.0 and out["tyre.contact.x"] == pytest.approx(3.0, abs=1e-12)
     assert (out["wheel_load.force.x"], out["wheel_load.force.y"], out["wheel_load.force.z"]) == \
         pytest.approx((fx, fy, fz), rel=1e-14)
     # M = (Q - C) x F + Mz n + My y_t with Q - C = (0, 0, -r): (r Fy, -r Fx + My, Mz)
-    assert out["wheel_load.moment.x"] == pytest.approx(out_height * fy, rel=1e-12)
+    assert out["wheel_load.moment.x"] == pytest.approx(r * fy, rel=1e-12)
     assert out["wheel_load.moment.y"] == pytest.approx(-r * fx + my, rel=1e-12)
     assert out["wheel_load.moment.z"] == pytest.approx(mz, rel=1e-12)
     assert abs(fx) > 100 and abs(fy) > 100
@@ -444,15 +500,16 @@ def test_wheel_load_on_a_slope_cambered_and_yawed_by_hand(data):
     pos = np.array([centre_x, 0.1 + 0.1 * 0.2, z_road + 0.44])
     slope = bump_slope(c[0], h, length, x0)
     n = unit([-slope, 0.0, 1.0])
-    assert unit(pos - c) == pytest.approx(n, abs=2e-5)  # Q is the foot of the normal
+    assert unit(pos - c) == pytest.approx(n, abs=2e-5)  # Q is the foot of the road's normal
     assert c[2] == pytest.approx(h / 2 * (1 - math.cos(2 * math.pi * c[0] / length)), abs=2e-5)
     assert out["tyre.deflection"] == pytest.approx(R0 - np.linalg.norm(pos - c), abs=1e-12)
+    n = unit(pos - c)  # exactly the block's normal, for the moving of the forces
     x_t = unit(np.cross(e, n))
     y_t = np.cross(n, x_t)
     f = out["tyre.Fx"] * x_t + out["tyre.Fy"] * y_t + out["tyre.Fz"] * n
     m = np.cross(c - pos, f) + out["tyre.Mz"] * n + out["tyre.My"] * y_t
-    assert np.array([out[f"wheel_load.force.{a}"] for a in "xyz"]) == pytest.approx(f, abs=1e-4)
-    assert np.array([out[f"wheel_load.moment.{a}"] for a in "xyz"]) == pytest.approx(m, abs=1e-4)
+    assert np.array([out[f"wheel_load.force.{a}"] for a in "xyz"]) == pytest.approx(f, abs=1e-7)
+    assert np.array([out[f"wheel_load.moment.{a}"] for a in "xyz"]) == pytest.approx(m, abs=1e-7)
     assert abs(out["tyre.Fx"]) > 500 and abs(out["tyre.Fy"]) > 50
 
 
@@ -467,8 +524,10 @@ def test_static_wheel_load_on_a_slope(data):
     tyre.initialize(0.0)
     set_vector(tyre, "wheel.pos", pos)
     out = tyre.outputs()
-    n = unit([-bump_slope(out["tyre.contact.x"], 0.3, 8.0, 0.0), 0.0, 1.0])
-    assert force == pytest.approx(tyre.vertical_force(out["tyre.deflection"]) * n, rel=1e-9)
+    contact = np.array([out[f"tyre.contact.{a}"] for a in "xyz"])
+    n = unit([-bump_slope(contact[0], 0.3, 8.0, 0.0), 0.0, 1.0])
+    assert unit(pos - contact) == pytest.approx(n, abs=2e-5)
+    assert force == pytest.approx(tyre.vertical_force(out["tyre.deflection"]) * unit(pos - contact), rel=1e-12)
     assert force == pytest.approx([out[f"wheel_load.force.{a}"] for a in "xyz"], rel=1e-12)
     assert np.all(moment == 0.0) and out["road.z"] == road.height(2.0, 0.0)
 
@@ -551,8 +610,12 @@ def test_at_rest_on_a_level_road_nothing_moves(data):
 
 
 def test_slow_wheel_is_not_stiff(data):
-    """At 0.5 m/s, driving then braking: the block's default sub-step (1 ms) agrees with a 20x
-    finer one to 1e-3 of the force's peak; the spin stays bounded and smooth."""
+    """At 0.5 m/s, driving, then braking hard enough to lock the wheel within 2 ms: with the
+    block's default sub-step (1 ms) the force agrees with a 20x finer run to 2e-4 of its peak
+    while driving (measured 8e-5), to 4e-3 (measured 3.4e-3) from the lock on: the wheel stops
+    inside a sub-step, which is first order, and the difference then decays with the tread's
+    relaxation. No oscillation: the spin never turns backwards, the force stays within the
+    friction limit."""
     z = loaded_height(PN)
 
     def torques(t, k):
@@ -562,12 +625,17 @@ def test_slow_wheel_is_not_stiff(data):
     runs = []
     for max_step in (1e-3, 5e-5):
         tyre = make(data, initial__spin=0.5 / by_hand_rolling_radius(PN, R0 - z), solver__max_step=max_step)
-        fx = []
-        run(tyre, 0.8, (0, 0, z), (0.5, 0, 0), (0, 1, 0), each=lambda t, k: (torques(t, k), fx.append(t.outputs()["tyre.Fx"])))
+        fx, spin = [], []
+        run(tyre, 0.8, (0, 0, z), (0.5, 0, 0), (0, 1, 0),
+            each=lambda t, k: (torques(t, k), fx.append(t.outputs()["tyre.Fx"]), spin.append(t.spin)))
         runs.append(np.array(fx))
+        assert min(spin) == 0.0 and spin[-1] == 0.0  # locked, never backwards
     coarse, fine = runs
-    assert np.max(np.abs(coarse - fine)) < 1e-3 * np.max(np.abs(fine))
-    assert np.max(np.abs(fine)) > 1000.0
+    peak = np.max(np.abs(fine))
+    assert 4000.0 < peak <= LON["FM"][0] * (1 + 1e-9)
+    error = np.abs(coarse - fine)
+    assert np.max(error[:400]) < 2e-4 * peak
+    assert np.max(error) < 4e-3 * peak
 
 
 # -- state and faults ----------------------------------------------------------------------------------
@@ -578,8 +646,8 @@ def test_state_restore_continues_bit_identically(data):
     z = loaded_height(1.2 * PN)
 
     def torques(t, k):
-        t.set("drive.torque", 900.0 * math.sin(0.02 * k))
-        t.set("brake.torque", 1500.0 if 150 < k < 220 else 0.0)
+        t.set("drive.torque", 900.0 * math.sin(20.0 * t.time))
+        t.set("brake.torque", 1500.0 if 0.15 < t.time < 0.22 or t.time > 0.35 else 0.0)
 
     run(tyre, 0.3, (0, 0.8, z), (11.0, 0.2, 0.0), yawed_axis(0.03), each=torques)
     saved, saved_values = json.loads(json.dumps(tyre.state())), dict(tyre.values)

@@ -21,7 +21,7 @@ sys.path.insert(0, str(ROOT / "fmu_src"))
 from suspension.mechanism import Mechanism  # noqa: E402
 from suspension.tables import Tables  # noqa: E402
 from vehicle import equilibrium  # noqa: E402
-from vehicle.build import corner_nodes, statics  # noqa: E402
+from vehicle.build import corner_nodes, statics, wheel_load_function  # noqa: E402
 from vehicle.data import CORNERS, load_vehicle  # noqa: E402
 from vehicle.tyre import Tyre, load_tyre  # noqa: E402
 
@@ -47,8 +47,8 @@ def main(argv=None):
     as_filed = {n: c.model for n, c in corners.items()}
     for name, corner in corners.items():  # Chrono's tables, unscaled
         corner.set_force_laws(equilibrium.with_spring_scale(as_filed[name], "spring", 1.0))
-    show("Chrono's spring tables unscaled", equilibrium.solve(vehicle, corners, tyre.static_wheel_load))
-    scales, eq = equilibrium.design_spring_scales(vehicle, corners, tyre.static_wheel_load)
+    show("Chrono's spring tables unscaled", equilibrium.solve(vehicle, corners, wheel_load_function(tyre)))
+    scales, eq = equilibrium.design_spring_scales(vehicle, corners, wheel_load_function(tyre))
     print(f"\nspring-table scales for design travel: front {scales['front']:.6f}, rear {scales['rear']:.6f}")
     show("at those scales", eq)
     for name, corner in corners.items():

@@ -127,12 +127,19 @@ class BlockSlave(Fmi2Slave):
         """Outputs from the block; before initialization from a start computed on the spot
         (masters read outputs in initialization mode to propagate them)."""
         if not self.initialized:
+            # Initialization mode: outputs of the start the present values give. Where they do
+            # not make one yet (other FMUs' outputs still at their starts, e.g. a zero wheel
+            # axis), the outputs keep their values and the reason is logged: not an error while
+            # the master propagates; fmi2ExitInitializationMode judges the final values.
             try:
                 self.block.initialize(self.start_time)
+                out = self.block.outputs()
             except ValueError as exc:
-                raise Refused(f"fmi2GetReal: the outputs cannot be computed before "
-                              f"initialization: {exc}") from None
-        out = self.block.outputs()
+                self.log(f"fmi2GetReal in initialization mode: the outputs keep their start "
+                         f"values until the inputs and parameters make a start: {exc}")
+                return
+        else:
+            out = self.block.outputs()
         for vr in self.outputs:
             self.values[vr] = float(out[self.names[vr]])
         self.fresh = True

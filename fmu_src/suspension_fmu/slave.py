@@ -57,6 +57,8 @@ class SuspensionSlave(Fmi2Slave):
         self.input_vrs = {vr: interface.INPUTS[v.name] for vr, v in enumerate(self.spec) if v.causality == "input"}
         self.values = [v.start if v.start is not None else 0.0 for v in self.spec]
         self.outputs = [i for i, v in enumerate(self.spec) if v.causality == "output"]
+        self.output_set = frozenset(self.outputs)
+        self._shipped = None  # the tables of the shipped geometry, once loaded
         self.output_names = [self.names[i] for i in self.outputs]
         self.fixed = [i for i, v in enumerate(self.spec) if v.variability == "fixed"]
         self.s_max = self.base_model.travel[1]  # the tables' reach, known before they are built
@@ -131,8 +133,11 @@ class SuspensionSlave(Fmi2Slave):
         if vrs and not (min(vrs) >= 0 and max(vrs) < len(self.spec)):  # per step: the cheap test
             for vr in vrs:
                 self._variable(vr, "fmi2GetReal")
-        if not self.fresh and self.corner is not None:
-            self._refresh()
+        if not self.fresh:
+            if self.corner is not None:
+                self._refresh()
+            elif any(vr in self.output_set for vr in vrs):
+                self._refresh_initial()
         values = self.values
         result = [values[vr] for vr in vrs]
         total = sum(result)
@@ -147,6 +152,25 @@ class SuspensionSlave(Fmi2Slave):
         out = self.corner.output_values()
         values = self.values
         for vr0, vr1, k0, k1 in self.runs:
+            values[vr0:vr1] = out[k0:k1]
+        self.fresh = True
+
+    def _refresh_initial(self):
+        """Outputs in initialization mode (before fmi2ExitInitializationMode): those of the
+        corner that the present values would start, so that a master propagating outputs in
+        initialization mode (libcosim does) hands on a real wheel state and chassis resultant.
+        Where the values do not make a corner yet (other FMUs' outputs still at their starts),
+        the outputs keep their present values and the reason is logged (not an error: the
+        master is still initializing; fmi2ExitInitializationMode judges the final values)."""
+        try:
+            corner = self._build(self.values)
+        except (ValueError, self.core.model.ModelError) as exc:
+            self.log(f"fmi2GetReal in initialization mode: the outputs keep their start values "
+                     f"until the inputs and parameters make a corner: {exc}")
+            return
+        out = corner.output_values()
+        values = self.values
+        for vr0, vr1, k0, k1 in self._runs(corner):
             values[vr0:vr1] = out[k0:k1]
         self.fresh = True
 
@@ -223,8 +247,11 @@ class SuspensionSlave(Fmi2Slave):
             self.log("geometry or masses changed: solving the kinematic tables (seconds; a steered "
                      "corner's travel x rack tables take longer)")
             tables = core.tables.Tables.build(model)
-        else:
-            tables = core.tables.Tables(core.mechanism.Mechanism(model), core.tables.Nodes.load(self.tables_file))
+        else:  # the shipped tables, loaded once per instance
+            if self._shipped is None:
+                self._shipped = core.tables.Tables(core.mechanism.Mechanism(model),
+                                                   core.tables.Nodes.load(self.tables_file))
+            tables = self._shipped
         corner = core.corner.Corner(model, tables=tables, max_step=self._value(values, "solver.max_step"),
                                     ride_height=ride_height,
                                     external_tyre=self._value(values, "tyre.external") >= 0.5)
@@ -239,13 +266,13 @@ class SuspensionSlave(Fmi2Slave):
     def _install(self, corner, values):
         self.corner = corner
         self.built_with = [values[i] for i in self.fixed]
-        self.runs = self._runs()
+        self.runs = self._runs(corner)
         self.fresh = False
 
-    def _runs(self):
+    def _runs(self, corner):
         """Output value references and the core's output positions as contiguous runs
         (vr0, vr1, k0, k1): a refresh is then a few slice copies, not one per output."""
-        positions = [self.corner.output_names.index(n) for n in self.output_names]
+        positions = [corner.output_names.index(n) for n in self.output_names]
         runs = []
         for vr, k in zip(self.outputs, positions):
             if runs and runs[-1][1] == vr and runs[-1][3] == k:

@@ -15,6 +15,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from scipy.optimize import brentq
 
 import suspension
@@ -60,9 +61,37 @@ def corner_nodes(model, cache, progress=print):
     return nodes
 
 
+def wheel_load_function(tyre):
+    """tyre_load(pos, axis) -> (fx, fy, fz, mx, my, mz) for the equilibrium, from a Tyre."""
+    def load(pos, axis):
+        force, moment = tyre.static_wheel_load(pos, axis)
+        return (*force, *moment)
+    return load
+
+
+def _rolling_radius(tyre, out):
+    """The tyre's rolling radius with the wheel where the corner's outputs `out` put it."""
+    for c in "xyz":
+        tyre.set(f"wheel.pos.{c}", out[f"wheel.pos.{c}"])
+        tyre.set(f"wheel.axis.{c}", out[f"wheel.axis.{c}"])
+    return tyre.outputs()["tyre.rolling_radius"]
+
+
+def _steering_ratio(corner, du=1e-3):
+    """Road-wheel steer angle (rad, positive left) per rack displacement (m) at the corner's
+    state: the steer angle is -toe on a left corner (toe positive in)."""
+    saved = dict(corner.inputs)
+    toe = []
+    for u in (-du, du):
+        corner.set_inputs({**saved, "rack": u})
+        toe.append(corner.evaluate()["toe"])
+    corner.set_inputs(saved)
+    return -(toe[1] - toe[0]) / (2 * du)
+
+
 def statics(vehicle, corners, tyre):
     """The static equilibrium, the corners' apparent mass and the figures a user checks."""
-    eq = equilibrium.solve(vehicle, corners, tyre.static_wheel_load)
+    eq = equilibrium.solve(vehicle, corners, wheel_load_function(tyre))
     mass, asymmetry = equilibrium.apparent_mass(vehicle, corners, eq)
     margins = {}
     for name, corner in corners.items():
@@ -76,7 +105,19 @@ def statics(vehicle, corners, tyre):
                 m["to_rebound_stop"] = s0 - _stop_travel(corner, key, spring.rebound_stop.length, lo, s0)
         corner.set_state(travel=s0, rate=0.0)
         margins[name] = m
+    spin_inertia = {}
+    for name, c in vehicle.corners.items():
+        wheel = c.model.bodies[c.model.wheel_joint.body]
+        e = np.asarray(c.model.wheel_joint.axis, float)
+        spin_inertia[name] = float(e @ wheel.inertia_chassis() @ e)
+    radius = {n: _rolling_radius(tyre, eq.corner_outputs[n]) for n in CORNERS}
+    fz_total = sum(load[2] for load in eq.wheel_load.values())
     return {"z": eq.z, "roll": eq.roll, "pitch": eq.pitch, "travel": eq.travel,
+            "spin_inertia": spin_inertia, "rolling_radius": radius,
+            "steering_ratio": _steering_ratio(corners["fl"]),
+            "rolling_resistance": tyre.values["tyre.rolling_resistance"] * fz_total,
+            "front_wheel_x": eq.corner_outputs["fl"]["wheel.pos.x"],
+            "com_height": eq.z + float(np.asarray(vehicle.com)[2]),
             "wheel_load": {n: list(v) for n, v in eq.wheel_load.items()},
             "residual": eq.residual, "apparent_mass": mass.tolist(),
             "apparent_mass_asymmetry": asymmetry, "margins": margins,

@@ -26,7 +26,7 @@ about which the wheels' inertia outweighs the body's).
 
 The remedy used here: over a step the chassis models the held corner force as
 F_held − M_a (a(τ) − a_ref), where M_a is the corners' apparent mass (6×6, symmetric, about G in
-chassis axes; given by whoever assembles the vehicle as the parameters `coupling.mass.<i><j>`)
+chassis axes; given by whoever assembles the vehicle as the parameters `coupling.mass.m<i><j>`)
 and a_ref the acceleration the chassis output at the start of the step. Each stage solves
 
     (M_rb + M_a) a = F_rb(state) + F_held + M_a a_ref,      a = (acceleration of G, ω̇)
@@ -273,7 +273,7 @@ def _signals(data):
             else:
                 unit, note = "kg", "kg.m, declared as kg: the unit list has no kg.m"
             lo = 0.0 if i == j else -COUPLING_MAX
-            sig(f"coupling.mass.{i}{j}", unit, f"apparent mass of the corners about the chassis mass "
+            sig(f"coupling.mass.m{i}{j}", unit, f"apparent mass of the corners about the chassis mass "
                 f"centre, {AXES}, row {i} ({COUPLING_ROWS[i]}) column {j} ({COUPLING_ROWS[j]}) [{note}]; "
                 "symmetric, positive semi-definite (checked at initialization); stabilises the "
                 "algebraic loop with the corners (0: the plain lagged coupling); "
@@ -335,11 +335,11 @@ class _Model:
         apparent = np.zeros((6, 6))
         for i in range(6):
             for j in range(i, 6):
-                apparent[i, j] = apparent[j, i] = values[f"coupling.mass.{i}{j}"]
+                apparent[i, j] = apparent[j, i] = values[f"coupling.mass.m{i}{j}"]
         scale = max(1.0, float(np.abs(apparent).max()))
         lowest = float(np.linalg.eigvalsh(apparent)[0])
         if lowest < -1e-9 * scale:
-            raise BlockError(f"coupling.mass.<i><j>: the corners' apparent mass has the eigenvalue "
+            raise BlockError(f"coupling.mass.m<i><j>: the corners' apparent mass has the eigenvalue "
                              f"{lowest:.6g} < 0: it must be positive semi-definite (a kinetic energy is "
                              "never negative)")
         rigid = np.zeros((6, 6))

@@ -52,8 +52,10 @@ Definitions (name: formula; sign)
   dF0, FM, sM, FS, sS; F(s): rational 0 <= s <= sM (slope dF0 at 0, peak FM at sM), two
   parabolas from sM to sS (Chrono's "2 parabolas", cubic if they cannot join), FS beyond sS.
   Steady-state forces F_x = F(s) cos(phi), F_y = F(s) sin(phi): opposite to the slip velocity.
-  (Without Rill's slip normalisation, as Chrono HEAD: Chrono 5.0 normalised the slips but then
-  multiplied F by the unnormalised s_x / s_N, which shrinks the pure-slip peak by s_hat.)
+  This is Chrono HEAD's combination. Chrono 5.0 (the version of this data set) used Rill's
+  normalised slips s_x / s_hat_x, s_y / s_hat_y instead, which turns the combined force away
+  from the sliding direction (s_hat_x = 0.51, s_hat_y = 1.49 for these data at pn); pure-slip
+  curves are the same either way.
 - Low speed, first-order tyre dynamics (Rill): the tread deflects by x_e, y_e with stiffness
   c_x, c_y and damping d_x, d_y, in series with the sliding contact, whose force is the
   steady-state one for the slip velocity the patch sees: with the slip damping
@@ -62,15 +64,18 @@ Definitions (name: formula; sign)
       Fx = c x_e + d dx_e/dt = k (c x_e - d v_sx) / (d + k),      the same for y.
   In steady state Fx is the TMeasy force F(s) cos(phi). Written with k, nothing divides by a
   vanishing speed: at standstill (k -> infinity) the patch sticks and the tyre is the spring-
-  damper c, d; the force never depends on the slip velocity more steeply than d, so the wheel
-  spin is no stiffer at 0.5 m/s than at standstill (time constant about J / (r^2 d) = 9 ms).
+  damper c, d; at a given tread deflection the force never depends on the slip velocity more
+  steeply than d, so the wheel spin is no stiffer at 0.5 m/s than at standstill (the spin and
+  tread form an oscillator of about 12 Hz damped at J / (r^2 d) = 9 ms). In the air k = 0 and
+  the tread relaxes freely (d / c = 20 ms).
   A vehicle at rest on a level road has v_s = 0 and x_e = y_e = 0: exactly zero horizontal
   force, and nothing moves. Held on a slope it creeps at F v_N / dF0 (7e-5 m/s at 1 kN).
-- Aligning moment Mz = -L n_L(s_y) Fy tanh(v_R / v_roll) about n, with the contact length
+- Aligning moment Mz = -L n_L(s_y) Fy tanh(v_R / v_on) about n, with the contact length
   L = 2 sqrt(r0 delta) and Rill's normalised pneumatic trail n_L (nL0 at s_y = 0, changing sign
   at sq0, zero from sqe); Fy is the dynamic force. The tanh makes the trail trail (behind the
-  contact centre) when rolling backwards too and fades it out at standstill.
-- Rolling resistance My = -f_r Fz r_S tanh(v_R / v_roll) about y_t (the normal force shifted
+  contact centre) when rolling backwards too and fades it out at standstill (v_on = 0.25 m/s,
+  `[low_speed] rolling_speed` of the data).
+- Rolling resistance My = -f_r Fz r_S tanh(v_R / v_on) about y_t (the normal force shifted
   ahead of the contact point by f_r r_S).
 - Wheel load: force F = Fx x_t + Fy y_t + Fz n, moment M = (Q - C) x F + Mz n + My y_t.
 - Spin: J domega/dt = T_drive - T_brake + e.M, where e.M = -r_S kappa Fx + kappa My + (e.n) Mz
@@ -81,8 +86,10 @@ Definitions (name: formula; sign)
   wheel stops exactly (omega = 0) and stays stopped while the other torques are below the limit.
 
 Integration: `step` holds the inputs (wheel centre C + v_C tau, axis, angular velocity, torques)
-and integrates (omega, x_e, y_e) with linearly implicit Euler sub-steps of at most
-`solver.max_step`, the brake solved inside each sub-step as above.
+and integrates (omega, x_e, y_e) with linearly implicit trapezoidal sub-steps of at most
+`solver.max_step` (second order, A-stable; measured 3e-4 to 7e-4 of the peak force at the 1 ms
+default against 20 us in spin-up, braking and cornering transients), the brake solved inside
+each sub-step as above. A wheel that locks inside a sub-step is first order there.
 
 Left out (Chrono has them): camber force, bore torque and overturning moment; tyre belt
 dynamics; the road's curvature in d(delta)/dt.
@@ -186,7 +193,7 @@ def load_tyre(path):
         _fail(path, "tyre.name", header.get("name") if isinstance(header, dict) else header,
               "the file needs [tyre] name = \"...\"")
     data = {"name": header["name"], "description": str(header.get("description", "")),
-            "file": str(path)}
+            "file": path.name}
     known = {}
     for section, key, dimension, pair, _, _, _ in SCHEMA:
         known.setdefault(section, set()).add(key)
@@ -209,7 +216,7 @@ def _quantity(entry, dimension, pair, path, key):
     if entry is None:
         _fail(path, key, None, "missing")
     if not isinstance(entry, dict) or set(entry) != {"value", "unit", "source"}:
-        _fail(path, key, entry, "must be { value = ..., unit = \"...\", source = \"...\" }")
+        _fail(path, key, entry, "must be { value = ..., unit = \"...\", source = \"...\" } and nothing else")
     if not isinstance(entry["source"], str) or not entry["source"].strip():
         _fail(path, f"{key}.source", entry["source"], "must be a non-empty text")
     units = FILE_UNITS[dimension]
@@ -239,7 +246,8 @@ def check_tyre_data(data, where="tyre data"):
             _fail(where, f"{section}.{key}", value, "must be a list of 2 numbers" if pair
                   else "must be a number")
         for v in values:
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and low <= v <= high):
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool)
+                    and math.isfinite(v) and low <= v <= high):
                 _fail(where, f"{section}.{key}", value, f"must be within [{low}, {high}] SI ({why})")
     design, load, vertical = data["design"], data["load"], data["vertical"]
     if design["rim_radius"] >= design["unloaded_radius"]:
@@ -247,6 +255,11 @@ def check_tyre_data(data, where="tyre data"):
               f"must be below unloaded_radius = {design['unloaded_radius']}")
     if load["pn_max"] <= load["pn"]:
         _fail(where, "load.pn_max", load["pn_max"], f"must exceed pn = {load['pn']}")
+    for section in ("longitudinal", "lateral"):
+        c, d = data[section]["stiffness"], data[section]["damping"]
+        if c / d > 1000.0:
+            _fail(where, f"{section}.damping", d, f"the tread's time constant damping / stiffness "
+                  f"= {d / c:.3g} s must be at least 1 ms (the spin integration resolves it)")
     c1, c2 = vertical["stiffness"]
     if c2 * c2 >= 2.0 * c1 * c1:
         _fail(where, "vertical.stiffness", vertical["stiffness"],
@@ -375,6 +388,7 @@ def combined_forces(sx, sy, p):
         c, n = sx / s, sy / s
     else:
         c = n = math.sqrt(0.5)
+
     def ellipse(pair):
         return math.hypot(pair[0] * c, pair[1] * n)
 
@@ -454,43 +468,63 @@ def contact_geometry(road, centre):
 
 # ---- the block -------------------------------------------------------------------------------
 
+#: The fixed signals that carry a number of the data: signal -> (section, key, index in a pair).
+DATA_SIGNALS = {
+    "tyre.radius": ("design", "unloaded_radius", None),
+    "tyre.rim_radius": ("design", "rim_radius", None),
+    "tyre.load.nominal": ("load", "pn", None),
+    "tyre.load.max": ("load", "pn_max", None),
+    "tyre.vertical.stiffness": ("vertical", "stiffness", 0),
+    "tyre.vertical.stiffness_2pn": ("vertical", "stiffness", 1),
+    "tyre.vertical.damping": ("vertical", "damping", None),
+    "tyre.longitudinal.stiffness": ("longitudinal", "stiffness", None),
+    "tyre.longitudinal.damping": ("longitudinal", "damping", None),
+    "tyre.lateral.stiffness": ("lateral", "stiffness", None),
+    "tyre.lateral.damping": ("lateral", "damping", None),
+    "tyre.rolling_resistance": ("rolling", "resistance", None),
+    "tyre.transport_velocity": ("low_speed", "transport_velocity", None),
+}
+
+
+def _with_fixed_values(data, values):
+    """The data with the numbers the fixed signals hold put in, checked; a refusal names the
+    signal besides the data key."""
+    d = {k: (dict(s) if isinstance(s, dict) else s) for k, s in data.items()}
+    for name, (section, key, i) in DATA_SIGNALS.items():
+        if i is None:
+            d[section][key] = values[name]
+        else:
+            pair = list(d[section][key])
+            pair[i] = values[name]
+            d[section][key] = pair
+    try:
+        return check_tyre_data(d, "tyre parameters")
+    except BlockError as exc:
+        message = str(exc)
+        for section, key in {(s, k) for s, k, _ in DATA_SIGNALS.values()}:
+            names = [n for n, (s, k, _) in DATA_SIGNALS.items() if (s, k) == (section, key)]
+            message = message.replace(f"[{section}.{key}]", f"[{section}.{key}] (signal {', '.join(names)})")
+        raise BlockError(message) from None
+
+
 class _Params:
     """The fixed numbers of a run, from the block's fixed signals and the data (initialize)."""
 
     def __init__(self, values, data):
-        v = values
-        self.data = data = _with_fixed_values(data, v)
-        self.r0 = v["tyre.radius"]
-        self.rim = v["tyre.rim_radius"]
-        self.pn = v["tyre.load.nominal"]
-        self.a1, self.a2 = vertical_coefficients(data["vertical"]["stiffness"], self.pn)
-        self.dz = v["tyre.vertical.damping"]
-        self.cx, self.dx = v["tyre.longitudinal.stiffness"], v["tyre.longitudinal.damping"]
-        self.cy, self.dy = v["tyre.lateral.stiffness"], v["tyre.lateral.damping"]
-        self.fr = v["tyre.rolling_resistance"]
-        self.vN = v["tyre.transport_velocity"]
-        self.v_roll = data["low_speed"]["rolling_speed"]
-        self.mu_0 = data["friction"]["mu_0"]
-        self.max_step = v["solver.max_step"]
-        self.initial_spin = v["initial.spin"]
-
-
-def _with_fixed_values(data, v):
-    """The data with the numbers a master may set as fixed signals put in, checked."""
-    d = {k: (dict(s) if isinstance(s, dict) else s) for k, s in data.items()}
-    d["design"]["unloaded_radius"] = v["tyre.radius"]
-    d["design"]["rim_radius"] = v["tyre.rim_radius"]
-    d["load"]["pn"] = v["tyre.load.nominal"]
-    d["load"]["pn_max"] = v["tyre.load.max"]
-    d["vertical"]["stiffness"] = [v["tyre.vertical.stiffness"], v["tyre.vertical.stiffness_2pn"]]
-    d["vertical"]["damping"] = v["tyre.vertical.damping"]
-    d["longitudinal"]["stiffness"] = v["tyre.longitudinal.stiffness"]
-    d["longitudinal"]["damping"] = v["tyre.longitudinal.damping"]
-    d["lateral"]["stiffness"] = v["tyre.lateral.stiffness"]
-    d["lateral"]["damping"] = v["tyre.lateral.damping"]
-    d["rolling"]["resistance"] = v["tyre.rolling_resistance"]
-    d["low_speed"]["transport_velocity"] = v["tyre.transport_velocity"]
-    return check_tyre_data(d, "tyre parameters")
+        self.data = d = _with_fixed_values(data, values)
+        self.r0 = d["design"]["unloaded_radius"]
+        self.rim = d["design"]["rim_radius"]
+        self.pn = d["load"]["pn"]
+        self.a1, self.a2 = vertical_coefficients(d["vertical"]["stiffness"], self.pn)
+        self.dz = d["vertical"]["damping"]
+        self.cx, self.dx = d["longitudinal"]["stiffness"], d["longitudinal"]["damping"]
+        self.cy, self.dy = d["lateral"]["stiffness"], d["lateral"]["damping"]
+        self.fr = d["rolling"]["resistance"]
+        self.vN = d["low_speed"]["transport_velocity"]
+        self.rolling_speed = d["low_speed"]["rolling_speed"]
+        self.mu_0 = d["friction"]["mu_0"]
+        self.max_step = values["solver.max_step"]
+        self.initial_spin = values["initial.spin"]
 
 
 class _Contact:
@@ -498,6 +532,10 @@ class _Contact:
 
     __slots__ = ("centre", "n", "q", "deflection", "z_below", "x_t", "y_t", "kappa", "en",
                  "r_s", "F_el", "Fz", "vx", "vy", "r_dyn", "rho", "length", "curves")
+
+
+#: a unit vector's components from another model carry its rounding: |e_i| may pass 1 by an ulp
+AXIS_LIMIT = 1.001
 
 
 def _signals(data):
@@ -520,11 +558,13 @@ def _signals(data):
         S("wheel.vel.y", "m/s", f"wheel-centre velocity, world Y; {vel}", "input", 0.0, -100.0, 100.0),
         S("wheel.vel.z", "m/s", f"wheel-centre velocity, world Z; {vel}", "input", 0.0, -100.0, 100.0),
         S("wheel.axis.x", "1", f"unit spin axis (to the vehicle's left on both sides), world X; {axis}",
-          "input", 0.0, -1.0, 1.0),
-        S("wheel.axis.y", "1", f"unit spin axis, world Y; {axis}", "input", 1.0, -1.0, 1.0),
-        S("wheel.axis.z", "1", f"unit spin axis, world Z; {axis}", "input", 0.0, -1.0, 1.0),
-        S("wheel.angvel.x", "rad/s", "absolute angular velocity of the wheel, spin included (the "
-          f"corner's, computed with this block's wheel.spin), world X; {angvel}", "input", 0.0, -500.0, 500.0),
+          "input", 0.0, -AXIS_LIMIT, AXIS_LIMIT),
+        S("wheel.axis.y", "1", f"unit spin axis, world Y; {axis}", "input", 1.0, -AXIS_LIMIT, AXIS_LIMIT),
+        S("wheel.axis.z", "1", f"unit spin axis, world Z; {axis}", "input", 0.0, -AXIS_LIMIT, AXIS_LIMIT),
+        S("wheel.angvel.x", "rad/s", "absolute angular velocity of the wheel, spin included: the "
+          "corner's, computed with this block's wheel.spin (the tyre takes the carrier's as "
+          "angvel - wheel.spin * axis, so an angvel held while the spin changes reads as a "
+          f"carrier turning the other way), world X; {angvel}", "input", 0.0, -500.0, 500.0),
         S("wheel.angvel.y", "rad/s", f"absolute angular velocity of the wheel, world Y; {angvel}",
           "input", 0.0, -500.0, 500.0),
         S("wheel.angvel.z", "rad/s", f"absolute angular velocity of the wheel, world Z; {angvel}",
@@ -773,8 +813,6 @@ class Tyre(Block):
     def _prepare(self):
         """Build the run's fixed numbers and the road from the signals (BlockError if bad)."""
         p = _Params(self.values, self.data)
-        if p.rim >= p.r0:
-            raise BlockError(f"tyre.rim_radius = {p.rim}: must be below tyre.radius = {p.r0}")
         try:
             road = Road(self.values)
         except ValueError as exc:
@@ -845,9 +883,9 @@ class Tyre(Block):
         derivatives of the rates by x_e and y_e (exact: the rates are linear in them)."""
         p = self._p
         omega, xe, ye = y
-        v_roll = c.rho * omega
-        v_t = abs(v_roll) + p.vN
-        vsx, vsy = c.vx - v_roll, c.vy
+        v_r = c.rho * omega  # rolling speed
+        v_t = abs(v_r) + p.vN  # transport velocity
+        vsx, vsy = c.vx - v_r, c.vy
         sx, sy = -vsx / v_t, -vsy / v_t
         if c.curves is not None:
             k = combined_forces(sx, sy, c.curves)[2] / v_t  # slip damping, N.s/m
@@ -859,7 +897,7 @@ class Tyre(Block):
         ye_dot = -(p.cy * ye + k * vsy) * gy
         fx = k * (p.cx * xe - p.dx * vsx) * gx
         fy = k * (p.cy * ye - p.dy * vsy) * gy
-        on = math.tanh(v_roll / p.v_roll)  # rolling direction, faded out at standstill
+        on = math.tanh(v_r / p.rolling_speed)  # rolling direction, faded out at standstill
         my = -p.fr * c.Fz * c.r_s * on
         lever_z = -c.length * trail * on  # Mz = lever_z * Fy
         mz = lever_z * fy
@@ -902,20 +940,19 @@ class Tyre(Block):
 
         dy = solve(h * f[0], h * f[1], h * f[2])
         brake = held["brake"]
-        stuck = False
         if brake > 0.0:
-            # The brake torque u (|u| <= brake) moves the new state by g u.
+            # The brake torque u (|u| <= brake) enters the omega row only: it moves the new
+            # state by g u, g the solution for a unit torque.
             g = solve(h / held["J"], 0.0, 0.0)
             w_free = y[0] + dy[0]
             if abs(w_free) <= g[0] * brake:
-                u, stuck = -w_free / g[0], True
-            else:
-                u = -math.copysign(brake, w_free)
+                # It can stop the wheel: omega ends at exactly 0, and the tread rows follow
+                # from that omega change (no rounding of u leaks into them).
+                d0 = -y[0]
+                return 0.0, y[1] + (h * f[1] - d1 * d0) / b1, y[2] + (h * f[2] - d2 * d0) / b2
+            u = -math.copysign(brake, w_free)
             dy = (dy[0] + g[0] * u, dy[1] + g[1] * u, dy[2] + g[2] * u)
-        y_new = (y[0] + dy[0], y[1] + dy[1], y[2] + dy[2])
-        if stuck:
-            y_new = (0.0, y_new[1], y_new[2])
-        return y_new
+        return y[0] + dy[0], y[1] + dy[1], y[2] + dy[2]
 
     def _wheel_load(self, c, r):
         """Force and moment of the road on the wheel, at and about the wheel centre, world."""

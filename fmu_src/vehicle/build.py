@@ -117,6 +117,7 @@ def statics(vehicle, corners, tyre):
             "steering_ratio": _steering_ratio(corners["fl"]),
             "rolling_resistance": tyre.values["tyre.rolling_resistance"] * fz_total,
             "front_wheel_x": eq.corner_outputs["fl"]["wheel.pos.x"],
+            "contact_x": {n: eq.corner_outputs[n]["wheel.pos.x"] for n in CORNERS},
             "com_height": eq.z + float(np.asarray(vehicle.com)[2]),
             "wheel_load": {n: list(v) for n, v in eq.wheel_load.items()},
             "residual": eq.residual, "apparent_mass": mass.tolist(),
@@ -136,11 +137,12 @@ def _stop_travel(corner, spring, length, a, b):
     return brentq(gap, a, b, xtol=1e-9)
 
 
-def build_vehicle(path, dist, progress=print):
-    """Build every FMU of the vehicle in `path` into `dist` and solve its statics."""
+def build_vehicle(path, dist, progress=print, cache=None):
+    """Build every FMU of the vehicle in `path` into `dist` and solve its statics; the corners'
+    tables are cached in `cache` (default `<dist>/.tables`)."""
     vehicle = load_vehicle(path)
     dist = Path(dist)
-    cache = dist / ".tables"
+    cache = Path(cache) if cache else dist / ".tables"
     fmus, tables = {}, {}
     built = {}
     for name in CORNERS:

@@ -1,5 +1,7 @@
 """Hand calculations of the vehicle's ride, roll and braking: what the co-simulation is checked against.
 
+    PYTHONPATH=fmu_src python -m vehicle.reference    # the HMMWV's table
+
 Independent of the co-simulation: the numbers come from each corner's geometry and rates (the
 corner core evaluated with the chassis held, and its exact mechanism), the chassis data and the
 tyre's vertical stiffness, put through the textbook closed forms written out below. SI units
@@ -15,8 +17,8 @@ Corner figures (at the corner's static travel s0, chassis held level):
                         x table_scale (+ a stop's rate if it touches); MR = -dl/ds, the corner's
                         `spring.motion_ratio`; F_s the spring force; the last term is the
                         unsprung weight's (m_i, z_i: the corner's bodies and their mass-centre
-                        heights, from the exact mechanism): it is kept, and reported, because it
-                        costs nothing; on the HMMWV it is 0.2 % of k_w.
+                        heights, from the exact mechanism): small (-0.34 % of k_w at the HMMWV
+                        front, -0.30 % at the rear) but kept, and reported.
                     (b) from the corner's static equation: F*(s), the wheel load that holds the
                         corner at rest at travel s (travel_acc = 0), by central differences:
                         k_w = (F*(s0 + h) - F*(s0 - h)) / 2h
@@ -70,6 +72,23 @@ Vehicle figures:
                     dphi/da_y = h' m_s / (K_phi,f + K_phi,r - m_s g h'); per g: x g, in deg/g.
                     Sign: a_y > 0 is a left turn (acceleration to +Y); phi > 0 about +X puts
                     the right side down: the body leans outward, so the gradient is positive.
+    roll, in full   (`roll_gradient_full`, the figure the co-simulation is held to) two things
+                    the series form above leaves out, both large on a vehicle with roll centres
+                    this high (0.35 and 0.41 m, about half the mass-centre height):
+                    - the tyres deflect under the WHOLE lateral load transfer, not only its
+                      elastic part: the geometric part (through the links) and the unsprung
+                      masses' own transfer tilt the vehicle on its tyres too;
+                    - the spinning wheels' gyroscopic moment: a wheel with spin inertia J
+                      rolling at omega = V/r while the vehicle yaws at Omega = a_y/V needs the
+                      moment Omega x H; its reaction rolls the vehicle outward by
+                      G a_y, G = sum J/r (independent of speed).
+                    With K_s = sum k_w t^2/2 (springs) and K_t = sum k_t t^2/2 (tyres), the
+                    suspension's and the tyres' roll add:
+                      K_s phi_s = m_s a_y h' + m_s g h' phi + G a_y
+                      K_t phi_t = m a_y h + m_s g h_s phi + G a_y      (moment about the road)
+                      phi = phi_s + phi_t, so
+                      dphi/da_y = ((m_s h' + G)/K_s + (m h + G)/K_t)
+                                  / (1 - g (m_s h'/K_s + m_s h_s/K_t)).
     braking         steady deceleration a (> 0), braking force m a split front share beta.
                     Load transfer (moment balance about a contact patch): dF_z = m a h / L,
                     the front axle gains it and the rear loses it.
@@ -155,7 +174,7 @@ def half_car_matrices(m_s, I_y, a, b, front, rear):
     M = np.diag([float(m_s), float(I_y), front["m_u"], rear["m_u"]])
     arm = {"front": (front, np.array([1.0, -a, -1.0, 0.0])), "rear": (rear, np.array([1.0, b, 0.0, -1.0]))}
     K, C = np.zeros((4, 4)), np.zeros((4, 4))
-    for axle, (data, d) in arm.items():  # suspension deflection d . q
+    for data, d in arm.values():  # suspension deflection d . q
         K += data["k_w"] * np.outer(d, d)
         C += data["c_w"] * np.outer(d, d)
     for j, data in ((2, front), (3, rear)):  # tyre deflection z_u
@@ -182,8 +201,9 @@ def damped_modes(M, C, K):
     lam, vec = scipy.linalg.eig(A)
     _, shapes = natural_modes(M, K)
     pairs = [(lam[j], vec[:n, j]) for j in range(2 * n) if lam[j].imag > 0.0]
-    if len(pairs) != n:
-        raise ValueError(f"{n - len(pairs)} of the {n} modes are overdamped")
+    if len(pairs) != n:  # a real eigenvalue pair: no oscillation, no damping ratio below 1
+        raise ValueError(f"{n - len(pairs)} of the {n} modes are overdamped: damping ratios are "
+                         "given for oscillating modes only")
     result = []
     for k in range(n):
         phi = shapes[:, k]
@@ -216,6 +236,13 @@ def roll_gradient(m_s, h_prime, K_phi, g):
     """Roll per unit lateral acceleration (rad per m/s^2): from the moment balance about the
     roll axis K_phi phi = m_s a_y h' + m_s g h' phi, dphi/da_y = m_s h' / (K_phi - m_s g h')."""
     return m_s * h_prime / (K_phi - m_s * g * h_prime)
+
+
+def roll_gradient_full(m, h, m_s, h_s, h_prime, K_s, K_t, G, g):
+    """Roll per unit lateral acceleration (rad per m/s^2) with the tyres' roll under the whole
+    lateral load transfer and the wheels' gyroscopic moment G a_y (module docstring)."""
+    num = (m_s * h_prime + G) / K_s + (m * h + G) / K_t
+    return num / (1.0 - g * (m_s * h_prime / K_s + m_s * h_s / K_t))
 
 
 def load_transfer(m, a, h, L):
@@ -257,7 +284,8 @@ def hold(corner, s, fz=0.0, rate=0.0, rho=None):
     rho above a road at Z = 0. Returns its outputs."""
     if not corner.external_tyre:
         raise ValueError("the reference calculations take corners with external_tyre=True")
-    inputs = dict.fromkeys(("roll", "pitch", "yaw", "road_z", "road_dz", "spin", "spin_acc")
+    inputs = dict.fromkeys(("roll", "pitch", "yaw", "road_z", "road_dz", "spin", "spin_acc",
+                            "rack", "rack_v", "rack_a", "tyre_fx", "tyre_fy")
                            + tuple(f"{k}_{c}" for k in ("vel", "acc", "angvel", "angacc") for c in "xyz")
                            + LOADS, 0.0)
     inputs["load_fz"] = fz
@@ -280,7 +308,8 @@ def held_load(corner, s):
 def spring_rate(spring, length):
     """(force, rate): the spring's force pushing apart and k_s = -dF/dl at a length: the table's
     PCHIP (scipy's, the interpolant the core uses) slope x table_scale, or the linear rate, plus
-    a stop's rate where it touches."""
+    a stop's rate where it touches. Inside the table only (beyond it the core goes on straight,
+    scipy with the end cubic): the static deflection is well inside it."""
     deflection = spring.free_length - length
     if spring.table is not None:
         curve = PchipInterpolator(*spring.table, extrapolate=True)
@@ -323,7 +352,16 @@ def corner_reference(corner, s, rho, mount=(0.0, 0.0, 0.0), tyre_stiffness=TYRE_
                      tyre_damping=TYRE_DAMPING, h=STEP):
     """Everything of one corner at travel s with the wheel centre rho above the road (see the
     module docstring): wheel rate both ways, effective mass, ride rate, damping, contact-point
-    rates and the roll centre this wheel gives. `mount`: the corner origin in the vehicle."""
+    rates and the roll centre this wheel gives. `mount`: the corner origin in the vehicle.
+    The corner's state and inputs are restored afterwards."""
+    saved = corner.snapshot()
+    try:
+        return _corner_reference(corner, s, rho, mount, tyre_stiffness, tyre_damping, h)
+    finally:
+        corner.restore(saved)
+
+
+def _corner_reference(corner, s, rho, mount, tyre_stiffness, tyre_damping, h):
     model = corner.model
     (spring_name, spring), = model.springs.items()
     (damper_name, damper), = model.dampers.items()
@@ -340,7 +378,6 @@ def corner_reference(corner, s, rho, mount=(0.0, 0.0, 0.0), tyre_stiffness=TYRE_
     c_mean = 0.5 * (_linear_rate(damper.bump) + _linear_rate(damper.rebound))
     c_w = c_mean * mr_d ** 2
     d_wc, omega, d_cp = carrier_rates(corner, s, rho, h)
-    hold(corner, s, rho=rho)  # leave it as found: at s, unloaded
     wc = np.asarray(mount, float) + [out[f"wheel_centre.{c}"] for c in "xyz"]
     return {
         "travel": s, "rho": rho, "wheel_centre": wc.tolist(), "static_load": F0,
@@ -390,7 +427,7 @@ def _mass_points(vehicle, corners, eq):
 
 def vehicle_reference(vehicle, corners, tyre_stiffness=TYRE_STIFFNESS, tyre_radius=TYRE_RADIUS,
                       tyre_damping=TYRE_DAMPING, brake_front_share=None, deceleration_g=0.5,
-                      tyre_load=None):
+                      tyre_load=None, spin_inertia=None, rolling_radius=None):
     """All the reference numbers of a vehicle (dict, see the module docstring). `tyre_load`:
     the static wheel load function for the equilibrium (default: the point-contact tyre of
     `tyre_stiffness` and `tyre_radius`); the ride figures use `tyre_stiffness`, `tyre_damping`."""
@@ -443,9 +480,11 @@ def vehicle_reference(vehicle, corners, tyre_stiffness=TYRE_STIFFNESS, tyre_radi
     M, K, C = bounce_pitch_matrices(m_s, I_y, K_f, K_r, a, b, 2.0 * front["body_damping"], 2.0 * rear["body_damping"])
     freq, shapes = natural_modes(M, K)
     damped = damped_modes(M, C, K)
+    # the bounce mode is the one whose node lies farther from the mass centre
+    nodes = [abs(node_position(shapes[:, k])) for k in range(2)]
+    labels = ("bounce", "pitch") if nodes[0] > nodes[1] else ("pitch", "bounce")
     modes = []
-    for k, label in enumerate(("bounce", "pitch") if abs(node_position(shapes[:, 0])) > abs(node_position(shapes[:, 1]))
-                              else ("pitch", "bounce")):
+    for k, label in enumerate(labels):
         modes.append({"mode": label, "frequency_hz": float(freq[k]), "damped_natural_hz": damped[k][0],
                       "zeta": damped[k][1], "node_x": node_position(shapes[:, k]),
                       "shape": shapes[:, k].tolist()})
@@ -462,6 +501,18 @@ def vehicle_reference(vehicle, corners, tyre_stiffness=TYRE_STIFFNESS, tyre_radi
     h_prime = float(sprung[2]) - h_axis
     K_phi = front["roll_stiffness"] + rear["roll_stiffness"]
     gradient = roll_gradient(m_s, h_prime, K_phi, g)
+    K_s = sum(axle[k]["wheel_rate"] * axle[k]["track"] ** 2 / 2.0 for k in axle)
+    K_t = sum(tyre_stiffness * axle[k]["track"] ** 2 / 2.0 for k in axle)
+    if spin_inertia is None:
+        spin_inertia = {}
+        for n, c in vehicle.corners.items():
+            wheel = c.model.bodies[c.model.wheel_joint.body]
+            e = np.asarray(c.model.wheel_joint.axis, float)
+            spin_inertia[n] = float(e @ wheel.inertia_chassis() @ e)
+    # rolling radius: the wheel centre's height at rest unless the tyre's is given
+    radius = rolling_radius or {n: eq.corner_outputs[n]["wheel.pos.z"] for n in CORNERS}
+    G = sum(spin_inertia[n] / radius[n] for n in CORNERS)
+    full = roll_gradient_full(m, h, m_s, float(sprung[2]), h_prime, K_s, K_t, G, g)
 
     # braking
     decel = deceleration_g * g
@@ -484,7 +535,9 @@ def vehicle_reference(vehicle, corners, tyre_stiffness=TYRE_STIFFNESS, tyre_radi
                          "ride_frequency_rear_hz": math.sqrt(K_r / (m_s * a / L)) / (2 * math.pi)},
         "half_car": half_car,
         "roll": {"roll_axis_height": h_axis, "h_prime": h_prime, "roll_stiffness": K_phi,
-                 "gradient": gradient, "gradient_deg_per_g": math.degrees(gradient * g)},
+                 "gradient": gradient, "gradient_deg_per_g": math.degrees(gradient * g),
+                 "suspension_roll_stiffness": K_s, "tyre_roll_stiffness": K_t, "gyroscopic": G,
+                 "gradient_full": full, "gradient_full_deg_per_g": math.degrees(full * g)},
         "braking": {"deceleration": decel, "front_share": beta, "load_transfer": dFz,
                     "anti_dive": ad, "anti_lift": al, "pitch": pitch, "pitch_deg": math.degrees(pitch),
                     "pitch_no_anti_deg": math.degrees(pitch_plain)},
@@ -528,7 +581,8 @@ def format_table(ref):
         f"{ax['rear']['roll_centre_height'] * 1e3:.1f} mm; axis under the sprung mass centre "
         f"{roll['roll_axis_height'] * 1e3:.1f} mm, h' = {roll['h_prime']:.4f} m",
         f"roll stiffness: front {ax['front']['roll_stiffness']:.0f}, rear {ax['rear']['roll_stiffness']:.0f} N m/rad;"
-        f" roll gradient {roll['gradient_deg_per_g']:.3f} deg/g",
+        f" roll gradient {roll['gradient_deg_per_g']:.3f} deg/g (series form), "
+        f"{roll['gradient_full_deg_per_g']:.3f} deg/g (tyres under the whole transfer, gyroscopic)",
         f"braking at {brk['deceleration']:.4f} m/s2 (front share {brk['front_share']}): load transfer "
         f"{brk['load_transfer']:.1f} N, anti-dive {brk['anti_dive'] * 100:.1f} %, anti-lift "
         f"{brk['anti_lift'] * 100:.1f} %, pitch {brk['pitch_deg']:.4f} deg nose down "

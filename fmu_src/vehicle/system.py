@@ -46,6 +46,7 @@ class Manoeuvre:
     speed: float  # m/s at the start (and the driver's target unless the driver says otherwise)
     driver: dict = field(default_factory=dict)
     road: dict = field(default_factory=dict)
+    offset: dict = field(default_factory=dict)  # added to the chassis's static start: "pos.z" (m), "pitch" (rad)
 
 
 G = 9.80665
@@ -75,6 +76,15 @@ MANOEUVRES = {
                             {"manoeuvre": 3, "target.speed": 15.0, "step.start": 0.5,
                              "step.rack": -0.008, "step.duration": 0.2}),
 }
+
+
+def ride_release(name, dz=0.0, dpitch=0.0, stop_time=3.0):
+    """A free ride vibration: the chassis released at rest from its static pose moved by dz (m)
+    and dpitch (rad), the corners at their static travel (for the ride-frequency checks)."""
+    return Manoeuvre(name, f"the chassis released from rest {dz * 1e3:+.1f} mm and {dpitch * 1e3:+.2f} "
+                     "mrad off its static pose", stop_time, 0.0,
+                     {"manoeuvre": 0, "target.speed": 0.0, "drive.resistance": 0.0},
+                     offset={"pos.z": dz, "pitch": dpitch})
 
 
 def _each(prefix, names=XYZ):
@@ -124,15 +134,20 @@ def system(build, manoeuvre, step_size=1e-3):
     st = build.statics
     v = manoeuvre.speed
     mass = st["apparent_mass"]
-    chassis = {"initial.pos.z": st["z"], "initial.roll": st["roll"], "initial.pitch": st["pitch"],
-               "initial.vel.x": v}
+    off = manoeuvre.offset
+    chassis = {"initial.pos.z": st["z"] + off.get("pos.z", 0.0), "initial.roll": st["roll"],
+               "initial.pitch": st["pitch"] + off.get("pitch", 0.0), "initial.vel.x": v}
     for i in range(6):
         for j in range(i, 6):
             chassis[f"coupling.mass.m{i}{j}"] = mass[i][j]
     components = [ssp.Component("chassis", build.fmus["chassis"], chassis)]
     for c in CORNERS:
+        # a released chassis leaves the wheels where they rest: travel takes up its offset
+        # there (body down at the corner, dz - x pitch < 0: bump, positive travel)
+        x = build.vehicle.corners[c].mount[0]
+        travel = st["travel"][c] - (off.get("pos.z", 0.0) - x * off.get("pitch", 0.0))
         components.append(ssp.Component(c, build.fmus[c], {
-            "tyre.external": 1.0, "initial.equilibrium": 0.0, "initial.travel": st["travel"][c]}))
+            "tyre.external": 1.0, "initial.equilibrium": 0.0, "initial.travel": travel}))
     for c in CORNERS:
         tyre = {"road.track": 1.0 if c.endswith("l") else -1.0, "wheel.inertia": st["spin_inertia"][c],
                 "initial.spin": v / st["rolling_radius"][c]}

@@ -309,7 +309,7 @@ def test_static_balance_nothing_moves():
 
 # --- the algebraic loop ---------------------------------------------------------------------
 
-def jacobi_toy(ratio, coupled, steps, h=1e-3):
+def jacobi_toy(ratio, coupled, steps, h=1e-3, delay=1):
     """A chassis and a fake corner that is pure inertia, F = −m_c a_given + F0, on one mount at
     the mass centre, stepped by a Jacobi master: read every output, then set every input, then
     step both. Returns the chassis's acceleration at each communication point and the coupled
@@ -321,6 +321,7 @@ def jacobi_toy(ratio, coupled, steps, h=1e-3):
     if coupled:
         for i in range(3):
             block.set(f"coupling.mass.m{i}{i}", m_c)
+    block.set("coupling.delay", delay)
     f0 = np.array([800.0, -300.0, 500.0])
     block.initialize(0.0)
     a_given = np.zeros(3)  # the corner's acceleration input
@@ -345,14 +346,25 @@ def _envelope_ratio(errors, start, length, span):
 
 @pytest.mark.parametrize("ratio", [0.5, 1.5])
 def test_apparent_mass_makes_the_jacobi_loop_converge(ratio):
+    """coupling.delay = 1, a Jacobi master's: the correction cancels the loop, the coupled
+    answer is reached at the second communication point and kept."""
     steps = 200
     acc, answer = jacobi_toy(ratio, coupled=True, steps=steps)
     errors = np.linalg.norm(acc - answer, axis=1)
+    assert np.all(errors[2:] < 1e-12 * np.linalg.norm(answer)), errors[:5]
+    print(f"m_c = {ratio} M, with M_a and delay 1: |a - F0/(M+m_c)| from {errors[0]:.3g} to "
+          f"{errors[2]:.3g} m/s2 at the second step")
+
+
+@pytest.mark.parametrize("ratio", [0.5, 1.5])
+def test_apparent_mass_with_the_wrong_delay_still_converges(ratio):
+    """coupling.delay = 0 under a Jacobi master: the reference is a step late; the loop still
+    converges, at the docstring's |z| = sqrt(M_a / (M + M_a)) per step."""
+    steps = 200
+    acc, answer = jacobi_toy(ratio, coupled=True, steps=steps, delay=0)
+    errors = np.linalg.norm(acc - answer, axis=1)
     assert errors[-1] < 1e-12 * np.linalg.norm(answer)
-    # The decay is the docstring's |z| = sqrt(M_a / (M + M_a)).
     assert _envelope_ratio(errors, 10, 6, 40) == pytest.approx(math.sqrt(ratio / (1.0 + ratio)), rel=0.03)
-    print(f"m_c = {ratio} M, with M_a: |a - F0/(M+m_c)| from {errors[0]:.3g} to {errors[-1]:.3g} m/s2 "
-          f"in {steps} steps")
 
 
 @pytest.mark.parametrize("ratio", [0.5, 1.5])
@@ -430,12 +442,15 @@ def test_apparent_mass_stabilises_rotation_too(coupled):
     assert np.linalg.norm(got - expected) < 1e-3 * np.linalg.norm(expected)
 
 
-def test_coupling_only_lags_by_a_step():
+@pytest.mark.parametrize("delay", [0, 1])
+def test_coupling_only_lags_by_a_step(delay):
     """Loads that do not depend on the acceleration: the correction's effect is the lag of a_ref
     behind a state-dependent acceleration (gravity turning with the pitching body), first order
-    in the communication step: halving the step halves it."""
+    in the communication step: halving the step halves it. a_ref lags by delay + 1 steps, so the
+    bound on the difference is (delay + 1) x 1e-4 of the acceleration."""
     def final(coupled, h):
         block = chassis(initial__vel__x=10.0)
+        block.set("coupling.delay", delay)
         if coupled:
             for i in range(6):
                 block.set(f"coupling.mass.m{i}{i}", 300.0)
@@ -450,7 +465,7 @@ def test_coupling_only_lags_by_a_step():
         differences.append(abs(coupled["cg.acc.z"] - plain["cg.acc.z"]))
         assert coupled["pitch"] == pytest.approx(plain["pitch"], rel=1e-4)
         assert coupled["angacc.y"] == pytest.approx(plain["angacc.y"], rel=1e-4)
-    assert differences[0] < 1e-4 * abs(plain["cg.acc.z"])
+    assert differences[0] < (delay + 1) * 1e-4 * abs(plain["cg.acc.z"])
     assert differences[0] / differences[1] == pytest.approx(2.0, rel=0.05)
 
 
@@ -524,7 +539,7 @@ def test_missing_data_and_bad_parameters_are_named():
     del data["com"]
     with pytest.raises(BlockError, match="'com' is missing"):
         Chassis(data)
-    block = chassis(coupling__mass__00=100.0, coupling__mass__11=100.0, coupling__mass__01=300.0)
+    block = chassis(coupling__mass__m00=100.0, coupling__mass__m11=100.0, coupling__mass__m01=300.0)
     with pytest.raises(BlockError, match=r"coupling\.mass.*eigenvalue -200.*positive semi-definite"):
         block.initialize(0.0)
     block = chassis(inertia__zz=5000.0)

@@ -83,8 +83,10 @@ def releases(ref):
         z, theta = mode["shape"]
         scale = -0.01 / z if mode["mode"] == "bounce" else 0.005 / theta
         z, theta = z * scale, theta * scale
-        out[f"ride_{mode['mode']}"] = ride_release(f"ride_{mode['mode']}", dz=z + x_s * theta,
-                                                   dpitch=theta, stop_time=2.0)
+        for damped in (True, False):
+            name = f"ride_{mode['mode']}" + ("" if damped else "_undamped")
+            out[name] = ride_release(name, dz=z + x_s * theta, dpitch=theta,
+                                     stop_time=2.0 if damped else 3.0, damped=damped)
     return out
 
 
@@ -96,11 +98,13 @@ def runs(build, ref, tmp_path_factory):
     jobs.update({name: (m, 1e-3, None) for name, m in releases(ref).items()})
     for h in (2e-3, 0.5e-3, 0.25e-3):
         jobs[f"bump_{h * 1e3:g}ms"] = (MANOEUVRES["bump"], h, 1.0)
+    jobs["bump_plain_lag"] = (MANOEUVRES["bump"], 1e-3, 1.0)
     rec = outputs(build)
 
     def run(item):
         name, (m, h, stop) = item
-        path = ssp.write_ssp(system(build, m, step_size=h), folder / f"{name}.ssp")
+        path = ssp.write_ssp(system(build, m, step_size=h, apparent_mass=name != "bump_plain_lag"),
+                             folder / f"{name}.ssp")
         return name, engines.run_libcosim(path, stop_time=stop, outputs=rec, check=False)
 
     with ThreadPoolExecutor(max_workers=2) as pool:
@@ -190,37 +194,65 @@ def test_the_bump_reaches_the_rear_wheels_wheelbase_over_speed_later(build, runs
 
 # -- ride ---------------------------------------------------------------------------------------
 
-def damped_cosine(t, a, sigma, omega, phase, offset):
-    return a * np.exp(-sigma * t) * np.cos(omega * t + phase) + offset
+def two_modes(t, p, n_signals):
+    """Signals sharing two damped modes: p = (sigma1, omega1, sigma2, omega2, then per signal
+    a1, b1, a2, b2, offset), y = sum_k e^(-sigma_k t) (a_k cos omega_k t + b_k sin omega_k t) + c."""
+    out = []
+    for j in range(n_signals):
+        a1, b1, a2, b2, c = p[4 + 5 * j: 9 + 5 * j]
+        y = c
+        for (sigma, omega), (a, b) in zip(((p[0], p[1]), (p[2], p[3])), ((a1, b1), (a2, b2))):
+            y = y + np.exp(-sigma * t) * (a * np.cos(omega * t) + b * np.sin(omega * t))
+        out.append(y)
+    return out
 
 
-def fitted_mode(t, y, f_guess):
+def fitted_modes(t, signals, guess_hz):
+    """Natural frequencies |lambda| / 2 pi (Hz) and damping ratios of the two modes that all
+    `signals` (each normalised by its range) share, by least squares from t > 0.05 s (past the
+    wheel hop the release also starts)."""
+    from scipy.optimize import least_squares
     sel = t > 0.05
-    t, y = t[sel] - t[sel][0], y[sel]
-    p0 = [np.ptp(y) / 2, 2.0, 2 * np.pi * f_guess, 0.0, y[-1]]
-    p, _ = curve_fit(damped_cosine, t, y, p0=p0, maxfev=20000)
-    _, sigma, omega = p[:3]
-    natural = math.hypot(sigma, omega)
-    return natural / (2 * np.pi), sigma / natural
+    t = t[sel] - t[sel][0]
+    ys = [s[sel] / np.ptp(s[sel]) for s in signals]
+    p0 = []
+    for f, zeta in guess_hz:
+        p0 += [zeta * 2 * np.pi * f, 2 * np.pi * f * math.sqrt(1 - zeta ** 2)]
+    for y in ys:
+        p0 += [y[0] - y[-1], 0.0, 0.0, 0.0, y[-1]]
+
+    def residual(p):
+        return np.concatenate([m - y for m, y in zip(two_modes(t, p, len(ys)), ys)])
+
+    p = least_squares(residual, p0).x
+    modes = []
+    for sigma, omega in ((p[0], p[1]), (p[2], p[3])):
+        natural = math.hypot(sigma, omega)
+        modes.append((natural / (2 * np.pi), sigma / natural))
+    return modes
 
 
 def test_bounce_and_pitch_frequencies_agree_with_the_two_degree_of_freedom_model(ref, runs):
-    """Released along each mode of the reference model; one damped cosine fitted to the sprung
-    mass centre's heave (bounce) or the pitch (pitch): its natural frequency |lambda| / 2 pi
-    within 5 % of the 2-DOF model's. Damping ratios are reported against the model's (dampers
-    linearised at the mean of their bump and rebound rates)."""
-    lines = []
-    for mode in ref["bounce_pitch"]["modes"]:
-        r = runs[f"ride_{mode['mode']}"]
-        y = r["chassis", "cg.pos.z"] if mode["mode"] == "bounce" else r["chassis", "pitch"]
-        f, zeta = fitted_mode(r.time, y, mode["frequency_hz"])
-        lines.append(f"{mode['mode']}: co-simulation {f:.3f} Hz, zeta {zeta:.3f}; 2-DOF model "
-                     f"{mode['frequency_hz']:.3f} Hz, zeta {mode['zeta']:.3f}")
-        mode["measured"] = (f, zeta)
+    """Released at 20 m/s along each mode of the reference model, dampers off: both modes
+    fitted jointly to the heave and pitch of both releases (shared frequencies and decay
+    rates); each natural frequency within 5 % of the 2-DOF model's (undamped, from the ride
+    rates). The same fit on the releases with the dampers on gives the damping ratios, reported
+    against the model's (dampers linearised at the mean of their bump and rebound rates): with
+    damping this heavy (zeta 0.3-0.45) and two modes 0.6 Hz apart, a fitted frequency is not a
+    sharp measure, so only the undamped ones are held to 5 %."""
+    modes = ref["bounce_pitch"]["modes"]
+    guess = [(m["frequency_hz"], 0.05) for m in modes]
+    fits = {}
+    for label in ("_undamped", ""):
+        t = runs[f"ride_bounce{label}"].time
+        signals = [runs[f"ride_{m['mode']}{label}"]["chassis", v] for m in modes for v in ("cg.pos.z", "pitch")]
+        fits[label] = fitted_modes(t, signals, guess if label else [(m["frequency_hz"], m["zeta"]) for m in modes])
+    lines = [f"{m['mode']}: dampers off {f:.3f} Hz (zeta {z0:.3f}), 2-DOF model {m['frequency_hz']:.3f} Hz; "
+             f"dampers on: {fd:.3f} Hz, zeta {zd:.3f}, model zeta {m['zeta']:.3f}"
+             for m, (f, z0), (fd, zd) in zip(modes, fits["_undamped"], fits[""])]
     print("\n" + "\n".join(lines))
-    for mode in ref["bounce_pitch"]["modes"]:
-        f = mode["measured"][0]
-        assert abs(f / mode["frequency_hz"] - 1.0) < 0.05, lines
+    for m, (f, _) in zip(modes, fits["_undamped"]):
+        assert abs(f / m["frequency_hz"] - 1.0) < 0.05, lines
 
 
 # -- steady circle ------------------------------------------------------------------------------
@@ -279,7 +311,8 @@ def test_every_corner_stays_within_its_stops_and_the_peak_joint_forces(build, ru
             worst.append((name, c, s.min(), s.max()))
             assert s.max() < margins[c]["to_bump_stop"], (name, c, s.max())
             assert -s.min() < margins[c]["to_rebound_stop"], (name, c, s.min())
-    joints = sorted({v.rsplit(".", 2)[0] for v in runs["rest"].values["fl"] if ".force." in v and v != "chassis.force.z"})
+    joints = sorted({v.rsplit(".", 2)[0] for v in runs["rest"].values["fl"]
+                     if ".force." in v and not v.startswith(("chassis.", "tyre."))})
     header = f"{'peak |F| of fl (N)':24}" + "".join(f"{j:>11}" for j in joints)
     lines.append(header)
     for name in MANOEUVRES:
@@ -295,9 +328,12 @@ def test_every_corner_stays_within_its_stops_and_the_peak_joint_forces(build, ru
 
 # -- coupling, convergence, engines -----------------------------------------------------------------
 
-def test_the_apparent_mass_makes_the_coupling_contract(build):
-    """The loop gain of the chassis-corner coupling under a Jacobi master: plain lag
-    rho(M_rb^-1 M_a); with the apparent-mass correction |z| = sqrt(rho((M_rb + M_a)^-1 M_a))."""
+def test_the_apparent_mass_makes_the_coupling_contract(build, runs):
+    """The chassis-corner loop under a Jacobi master (libcosim). Plain lag: the loop gain per
+    step is rho(M_rb^-1 M_a), the corners' apparent mass against the body's. With the correction
+    (coupling.delay = 1, Jacobi) the linear loop is cancelled. Measured: the step-to-step
+    (Nyquist-frequency) oscillation of the chassis accelerations over the bump, |a[n+1] - 2 a[n]
+    + a[n-1]| / 4 averaged, with and without the correction."""
     v = build.vehicle
     M_rb = np.zeros((6, 6))
     M_rb[:3, :3] = v.mass * np.eye(3)
@@ -305,9 +341,20 @@ def test_the_apparent_mass_makes_the_coupling_contract(build):
     M_rb[3:, 3:] = [[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]]
     M_a = np.array(build.statics["apparent_mass"])
     plain = max(abs(np.linalg.eigvals(np.linalg.solve(M_rb, M_a))))
-    corrected = math.sqrt(max(abs(np.linalg.eigvals(np.linalg.solve(M_rb + M_a, M_a)))))
-    print(f"\ncoupling loop gain per step: plain lag {plain:.3f}, with the apparent mass {corrected:.3f}")
-    assert corrected < 1.0 and plain > 0.0
+
+    def nyquist(result, name):
+        a = result["chassis", name][result.time <= 1.0 + 1e-9]
+        return float(np.mean(np.abs(a[2:] - 2 * a[1:-1] + a[:-2])) / 4)
+
+    names = ("cg.acc.z", "angacc.x", "angacc.y", "angacc.z")
+    with_correction = {n: nyquist(runs["bump"], n) for n in names}
+    without = {n: nyquist(runs["bump_plain_lag"], n) for n in names}
+    print(f"\ncoupling: plain-lag loop gain per step {plain:.3f} (stable: below 1); step-to-step "
+          "oscillation over the bump with / without the apparent mass: "
+          + ", ".join(f"{n} {with_correction[n]:.3g} / {without[n]:.3g}" for n in names))
+    assert plain < 1.0
+    for n in names:
+        assert with_correction[n] < without[n], n
 
 
 def errors(result, reference_result, columns):
@@ -322,8 +369,9 @@ def errors(result, reference_result, columns):
     return max(out)
 
 
-CONVERGENCE = [("chassis", "cg.pos.z"), ("chassis", "pitch"), ("chassis", "roll"), ("tyre_fl", "tyre.Fz"),
-               ("fl", "travel")]
+# Smooth signals: the bump throws the front-left wheel off the road, and where it lands the
+# tyre forces spike within a few steps, so their peaks differ by the step (they are printed).
+CONVERGENCE = [("chassis", "cg.pos.z"), ("chassis", "pitch"), ("chassis", "roll"), ("fl", "travel")]
 
 
 def test_the_result_converges_as_the_communication_step_shrinks(runs):
@@ -334,11 +382,13 @@ def test_the_result_converges_as_the_communication_step_shrinks(runs):
                               values={c: {v: x[keep] for v, x in d.items()} for c, d in first.values.items()})
     e = {h: errors(r, ref_run, CONVERGENCE) for h, r in ((2.0, runs["bump_2ms"]), (1.0, cut), (0.5, runs["bump_0.5ms"]))}
     orders = [math.log2(e[2.0] / e[1.0]), math.log2(e[1.0] / e[0.5])]
-    print("\nbump, against 0.25 ms (fraction of each signal's peak, worst of heave, pitch, roll, fl "
-          "tyre load and travel): " + ", ".join(f"{h} ms {v:.2e}" for h, v in e.items())
+    print("\nbump, against 0.25 ms (fraction of each signal's peak, worst of heave, pitch, roll and "
+          "fl travel): " + ", ".join(f"{h} ms {v:.2e}" for h, v in e.items())
           + f"; observed order {orders[0]:.2f}, {orders[1]:.2f}")
+    tyre = {h: errors(r, ref_run, [("tyre_fl", "tyre.Fz")]) for h, r in ((2.0, runs["bump_2ms"]), (1.0, cut), (0.5, runs["bump_0.5ms"]))}
+    print("fl tyre load (lands after the bump; its peak is a spike): " + ", ".join(f"{h} ms {v:.2e}" for h, v in tyre.items()))
     assert e[2.0] > e[1.0] > e[0.5]
-    assert min(orders) > 0.5
+    assert min(orders) > 0.8  # Jacobi coupling: first order
 
 
 def test_libcosim_and_fmpy_agree(build, runs, tmp_path):

@@ -41,9 +41,19 @@ exactly a_ref, and the correction is then exact in one step. When the loop has c
 With M_a = 0 this is the plain lagged coupling. (tests/test_chassis_body.py runs the toy: the
 measured decay per step is the |z| above.)
 
-Which a_ref: the acceleration at the communication point computed with the inputs held over
-the step that just ended (what a master reads before it sets new inputs), stored at the end of
-every step. At `initialize` it is the plain dynamics M_rb⁻¹ (F_rb + F) with the start inputs,
+Which a_ref: the acceleration the corners' held forces were computed from, which depends on
+the master (fixed parameter `coupling.delay`, in communication steps):
+- 1 (the default: a Jacobi master such as libcosim's fixed-step algorithm, or fmpy's master
+  with algorithm "jacobi"): at each communication point every FMU's output was computed before
+  any input was set, so the corners' forces set now were computed from the acceleration the
+  chassis output one communication point earlier. a_ref = that output: the correction then
+  cancels the corners' inertia exactly (the loop gain of the linear part is 0).
+- 0 (a Gauss–Seidel master that steps the chassis before the corners): the corners stepped
+  with the acceleration the chassis output at the start of this step: a_ref = that output.
+With the wrong delay the correction still converges (|z|^2 = M_a / (M_rb + M_a) above) but no
+longer cancels the loop.
+The accelerations are those at the communication points, computed with the inputs held over
+the step that ended there (what a master reads before it sets new inputs). At `initialize` it is the plain dynamics M_rb⁻¹ (F_rb + F) with the start inputs,
 the fixed point of the corrected equation.
 
 Integration: classical RK4, the loads held over the communication step, internal steps
@@ -278,6 +288,10 @@ def _signals(data):
                 "symmetric, positive semi-definite (checked at initialization); stabilises the "
                 "algebraic loop with the corners (0: the plain lagged coupling); "
                 f"limit {COUPLING_MAX:g} (no set of corners weighs 100 t)", "fixed", 0.0, lo, COUPLING_MAX)
+    sig("coupling.delay", "1", "communication steps between the acceleration the chassis outputs and "
+        "the corner forces computed from it: 1 for a Jacobi master (libcosim's fixed-step algorithm), "
+        "0 for a Gauss-Seidel master that steps the chassis before the corners (an integer, 0 or 1)",
+        "fixed", 1.0, 0.0, 1.0)
     sig("solver.max_step", "s", "largest internal RK4 step; communication steps are split into equal "
         f"internal steps no longer than this; range {MAX_STEP_RANGE} s", "fixed", 1.0e-3, *MAX_STEP_RANGE)
 
@@ -468,6 +482,7 @@ class Chassis(Block):
         a0 = mdl.acceleration(mdl.rigid_solve, quaternion_matrix(q), w, self._loads(mdl))
         self._a_ref = a0  # the reference of the step just taken (outputs use it)
         self._a_end = a0  # what the chassis output at the last communication point
+        self._a_prev = a0  # ... and at the one before
         self._ready = True
 
     def step(self, t, h):
@@ -479,7 +494,8 @@ class Chassis(Block):
         mdl = self._model()
         n = max(1, math.ceil(h / mdl.max_step - 1e-9))
         dt = h / n
-        a_ref = self._a_end  # the acceleration output at the start of this step
+        # the acceleration the held corner forces came from (module docstring: coupling.delay)
+        a_ref = self._a_prev if self.values["coupling.delay"] >= 0.5 else self._a_end
         load = self._held(mdl, a_ref)
         y = self._y
         turns = self._turns
@@ -504,7 +520,8 @@ class Chassis(Block):
         if not all(map(math.isfinite, a_end)):
             raise BlockError(f"Chassis.step from t = {t} by {h} s: the acceleration is not finite; "
                              "the state is as before the step")
-        self._y, self._turns, self._a_ref, self._a_end = y, turns, a_ref, a_end
+        self._y, self._turns, self._a_ref = y, turns, a_ref
+        self._a_prev, self._a_end = self._a_end, a_end
 
     def acceleration(self):
         """The 6-vector (acceleration of G, angular acceleration), chassis axes, at the current
@@ -558,7 +575,7 @@ class Chassis(Block):
         if not self._ready:
             return {"ready": False}
         return {"ready": True, "y": list(self._y), "turns": self._turns,
-                "a_ref": list(self._a_ref), "a_end": list(self._a_end)}
+                "a_ref": list(self._a_ref), "a_end": list(self._a_end), "a_prev": list(self._a_prev)}
 
     def restore(self, state):
         """Take a state from `state()`. `values` (with the fixed parameters the state was taken
@@ -569,7 +586,7 @@ class Chassis(Block):
             self._ready = False
             return
         fields = {}
-        for name, size in (("y", 13), ("a_ref", 6), ("a_end", 6)):
+        for name, size in (("y", 13), ("a_ref", 6), ("a_end", 6), ("a_prev", 6)):
             try:
                 value = tuple(float(x) for x in state[name])
             except (KeyError, TypeError, ValueError):
@@ -584,5 +601,5 @@ class Chassis(Block):
         if abs(sum(x * x for x in q) - 1.0) > 1e-9:
             raise BlockError("Chassis.restore: field 'y': its orientation quaternion is not a unit quaternion")
         self._y, self._turns = fields["y"], turns
-        self._a_ref, self._a_end = fields["a_ref"], fields["a_end"]
+        self._a_ref, self._a_end, self._a_prev = fields["a_ref"], fields["a_end"], fields["a_prev"]
         self._ready = True

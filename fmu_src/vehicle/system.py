@@ -26,6 +26,7 @@ The road is the tyres' (vehicle.road): every tyre carries the same road paramete
 its own track, so the rear wheels see the front's profile wheelbase/speed later.
 """
 
+import math
 from dataclasses import dataclass, field
 
 from . import ssp
@@ -47,6 +48,7 @@ class Manoeuvre:
     driver: dict = field(default_factory=dict)
     road: dict = field(default_factory=dict)
     offset: dict = field(default_factory=dict)  # added to the chassis's static start: "pos.z" (m), "pitch" (rad)
+    corner: dict = field(default_factory=dict)  # parameter values for every corner (e.g. damper rates)
 
 
 G = 9.80665
@@ -78,13 +80,18 @@ MANOEUVRES = {
 }
 
 
-def ride_release(name, dz=0.0, dpitch=0.0, stop_time=3.0):
-    """A free ride vibration: the chassis released at rest from its static pose moved by dz (m)
-    and dpitch (rad), the corners at their static travel (for the ride-frequency checks)."""
-    return Manoeuvre(name, f"the chassis released from rest {dz * 1e3:+.1f} mm and {dpitch * 1e3:+.2f} "
-                     "mrad off its static pose", stop_time, 0.0,
-                     {"manoeuvre": 0, "target.speed": 0.0, "drive.resistance": 0.0},
-                     offset={"pos.z": dz, "pitch": dpitch})
+def ride_release(name, dz=0.0, dpitch=0.0, stop_time=3.0, speed=20.0, damped=True):
+    """A free ride vibration: the chassis released from its static pose moved by dz (m) and
+    dpitch (rad), the wheels where they rest (for the ride-frequency checks), driving at `speed`.
+    Rolling, not at rest: a tyre at rest sticks to the road (its tread is a spring, TMeasy's
+    standstill model), and the contact patches, which move sideways and fore-aft with travel
+    (0.38 and 0.20 m/m at the HMMWV front), would add their tread stiffness to the ride rate.
+    `damped` False: the dampers off (their rates 0), for the undamped natural frequencies."""
+    return Manoeuvre(name, f"the chassis released at {speed:g} m/s {dz * 1e3:+.1f} mm and "
+                     f"{dpitch * 1e3:+.2f} mrad off its static pose" + ("" if damped else ", dampers off"),
+                     stop_time, speed, {"manoeuvre": 0, "target.speed": speed},
+                     offset={"pos.z": dz, "pitch": dpitch},
+                     corner={} if damped else {"damper.bump": 0.0, "damper.rebound": 0.0})
 
 
 def _each(prefix, names=XYZ):
@@ -129,14 +136,19 @@ def connections():
     return out
 
 
-def system(build, manoeuvre, step_size=1e-3):
-    """The ssp.System of the vehicle `build` (vehicle.build.VehicleBuild) for `manoeuvre`."""
+def system(build, manoeuvre, step_size=1e-3, apparent_mass=True):
+    """The ssp.System of the vehicle `build` (vehicle.build.VehicleBuild) for `manoeuvre`.
+    `apparent_mass` False gives the chassis no coupling correction (the plain lagged loop: to
+    measure what the correction does)."""
     st = build.statics
     v = manoeuvre.speed
-    mass = st["apparent_mass"]
+    mass = st["apparent_mass"] if apparent_mass else [[0.0] * 6 for _ in range(6)]
     off = manoeuvre.offset
+    pitch = st["pitch"] + off.get("pitch", 0.0)
+    # the start velocity is horizontal in the world: (v, 0, 0) in chassis axes of a pitched chassis
     chassis = {"initial.pos.z": st["z"] + off.get("pos.z", 0.0), "initial.roll": st["roll"],
-               "initial.pitch": st["pitch"] + off.get("pitch", 0.0), "initial.vel.x": v}
+               "initial.pitch": pitch, "initial.vel.x": v * math.cos(pitch),
+               "initial.vel.z": v * math.sin(pitch)}
     for i in range(6):
         for j in range(i, 6):
             chassis[f"coupling.mass.m{i}{j}"] = mass[i][j]
@@ -147,7 +159,8 @@ def system(build, manoeuvre, step_size=1e-3):
         x = build.vehicle.corners[c].mount[0]
         travel = st["travel"][c] - (off.get("pos.z", 0.0) - x * off.get("pitch", 0.0))
         components.append(ssp.Component(c, build.fmus[c], {
-            "tyre.external": 1.0, "initial.equilibrium": 0.0, "initial.travel": travel}))
+            "tyre.external": 1.0, "initial.equilibrium": 0.0, "initial.travel": travel,
+            **{k: float(x) for k, x in manoeuvre.corner.items()}}))
     for c in CORNERS:
         tyre = {"road.track": 1.0 if c.endswith("l") else -1.0, "wheel.inertia": st["spin_inertia"][c],
                 "initial.spin": v / st["rolling_radius"][c]}

@@ -224,7 +224,8 @@ def fitted_modes(t, signals, guess_hz):
     def residual(p):
         return np.concatenate([m - y for m, y in zip(two_modes(t, p, len(ys)), ys)])
 
-    p = least_squares(residual, p0).x
+    lower = [0.0, 0.1, 0.0, 0.1] + [-np.inf] * (len(p0) - 4)  # decaying modes only: no overflow
+    p = least_squares(residual, p0, bounds=(lower, np.inf)).x
     modes = []
     for sigma, omega in ((p[0], p[1]), (p[2], p[3])):
         natural = math.hypot(sigma, omega)

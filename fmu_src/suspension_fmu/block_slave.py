@@ -20,6 +20,7 @@ from .variables import FmuVariable
 DATA_FILE = "block.json"
 STATE_FORMAT = 1  # version of the JSON a block FMU's state serializes to
 MAX_STEP = 100.0  # s: the longest communication step accepted (as the corner's)
+MAX_INTERNAL_STEPS = 100_000  # per fmi2DoStep, of solver.max_step (as the corner's): no call hangs
 
 _CAUSALITY = {  # signal kind -> (causality, variability, initial)
     "input": ("input", "continuous", None),
@@ -45,14 +46,14 @@ class BlockSlave(Fmi2Slave):
     """One block as an FMI 2.0 co-simulation slave."""
 
     block_class = None  # set by the generated script: the vendored block class
-    _spec = None  # the variables, kept on the class for `_fmu_state_from_bytes`
+    _spec = _data = None  # the variables and the data, kept on the class for `_fmu_state_from_bytes`
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.data = json.loads((Path(self.resources) / DATA_FILE).read_text())
         self.block = self.block_class(self.data)
         self.spec = variables(self.block.signals)
-        type(self)._spec = self.spec
+        type(self)._spec, type(self)._data = self.spec, self.data
         self.names = [v.name for v in self.spec]
         self.outputs = [i for i, v in enumerate(self.spec) if v.causality == "output"]
         self.values = [0.0 if v.start is None else v.start for v in self.spec]
@@ -139,7 +140,10 @@ class BlockSlave(Fmi2Slave):
                          f"values until the inputs and parameters make a start: {exc}")
                 return
         else:
-            out = self.block.outputs()
+            try:
+                out = self.block.outputs()
+            except ValueError as exc:  # inputs set since that make no outputs (the step refuses them too)
+                raise Refused(f"fmi2GetReal: the outputs cannot be computed: {exc}") from None
         for vr in self.outputs:
             self.values[vr] = float(out[self.names[vr]])
         self.fresh = True
@@ -174,6 +178,7 @@ class BlockSlave(Fmi2Slave):
     def exit_initialization_mode(self):
         try:
             self.block.initialize(self.start_time)
+            self.block.outputs()  # the final values must make outputs (e.g. a unit wheel axis)
         except ValueError as exc:  # the instance stays in initialization mode
             raise Refused(f"fmi2ExitInitializationMode: initialization failed: {exc}") from None
         self.time = self.start_time
@@ -201,6 +206,13 @@ class BlockSlave(Fmi2Slave):
         if self.stop_time is not None and end > self.stop_time * (1 + 1e-12) + 1e-12:
             raise Refused(f"fmi2DoStep: a step to t = {end!r} s goes past the stop time "
                           f"{self.stop_time!r} s given to fmi2SetupExperiment")
+        max_step = self.block.values.get("solver.max_step")  # every block has one
+        n = math.ceil(step_size / max_step - 1e-9) if max_step else 1
+        if n > MAX_INTERNAL_STEPS:
+            raise Refused(f"fmi2DoStep: communication step {step_size:.6g} s needs {n} internal steps "
+                          f"of at most {max_step:.6g} s (solver.max_step), more than the bound "
+                          f"{MAX_INTERNAL_STEPS}: take a shorter communication step (at most "
+                          f"{MAX_INTERNAL_STEPS * max_step:.6g} s) or a larger solver.max_step")
         try:
             self.block.step(self.time, step_size)
         except ValueError as exc:
@@ -224,21 +236,29 @@ class BlockSlave(Fmi2Slave):
         problem = self.state_problem(self.spec, state)
         if problem:
             raise Refused(f"fmi2SetFMUstate: {problem}")
-        values = [float(v) for v in state["values"]]
-        block = self.block_class(self.data)  # a fresh block: nothing of the old one survives
+        problem, block = self._block_from_state(state)
+        if problem:
+            raise Refused(f"fmi2SetFMUstate: {problem}")
+        self.block, self.values = block, [float(v) for v in state["values"]]
+        self.time, self.start_time = float(state["time"]), float(state["start_time"])
+        self.stop_time, self.initialized = state["stop_time"], bool(state["initialized"])
+        self.fresh = False
+
+    @classmethod
+    def _block_from_state(cls, state):
+        """('', a fresh block in the (checked) state) or (what does not fit, None): nothing of
+        an old block survives a restore."""
+        block = cls.block_class(cls._data)
         try:
-            for var, value in zip(self.spec, values):
+            for var, value in zip(cls._spec, state["values"]):
                 if var.causality != "output":
-                    block.set(var.name, value)
+                    block.set(var.name, float(value))
             if state["initialized"]:
                 block.initialize(float(state["start_time"]))
                 block.restore(state["block"])
         except (ValueError, KeyError, TypeError) as exc:
-            raise Refused(f"fmi2SetFMUstate: the state does not fit this FMU: {exc}") from None
-        self.block, self.values = block, values
-        self.time, self.start_time = float(state["time"]), float(state["start_time"])
-        self.stop_time, self.initialized = state["stop_time"], bool(state["initialized"])
-        self.fresh = False
+            return f"the state does not fit this FMU: {exc}", None
+        return "", block
 
     @staticmethod
     def state_problem(spec, state):
@@ -281,5 +301,11 @@ class BlockSlave(Fmi2Slave):
             state = json.loads(bytes(data).decode("utf-8"))
         except Exception as exc:  # noqa: BLE001 - never raise into pythonfmu
             return {"error": f"the serialized FMU state is not UTF-8 JSON: {type(exc).__name__}: {exc}"}
-        problem = cls.state_problem(cls._spec, state) if cls._spec else ""
+        if cls._spec is None:
+            return state  # no instance yet: fmi2SetFMUstate checks it
+        # The block's own part too (a NaN in its state is refused here, not first when set).
+        try:
+            problem = cls.state_problem(cls._spec, state) or cls._block_from_state(state)[0]
+        except Exception as exc:  # noqa: BLE001 - never raise into pythonfmu
+            problem = f"the state does not fit this FMU: {type(exc).__name__}: {exc}"
         return {"error": problem} if problem else state

@@ -45,6 +45,7 @@ MOTION = {
     "driver": {"speed": 10.0, "longitudinal_acc": 0.3},
 }
 INPUT = {"chassis": "fl.force.z", "tyre": "drive.torque", "driver": "speed"}
+OTHER_INPUT = {"chassis": "ext.force.z", "tyre": "wheel.vel.y", "driver": "lateral_acc"}
 TUNABLE = {"chassis": None, "tyre": "tyre.friction", "driver": "target.speed"}  # chassis: none
 FIXED = {"chassis": "mass", "tyre": "tyre.radius", "driver": "vehicle.mass"}
 
@@ -206,6 +207,7 @@ def test_simulate_fmu_with_the_defaults(kind, fmu):
 
 
 def test_every_input_and_parameter_declares_a_range(fmu):
+    """The physical min/max that every check below refers to, with the start inside."""
     for v in fmu.md.modelVariables:
         if v.causality in ("input", "parameter"):
             assert v.min is not None and v.max is not None, v.name
@@ -304,21 +306,25 @@ def test_value_the_block_refuses_is_an_error_and_changes_nothing(built, kind, na
 
 
 def test_multi_value_set_with_one_bad_value_changes_none(kind, twin):
-    """fmi2SetReal is all or nothing: good values before and after a bad one are not applied."""
+    """fmi2SetReal is all or nothing: good values before and after a bad one (NaN, far out of
+    range) are not applied, and the twins step on alike."""
     fmu = twin.fmu
     twin.step(10)
     names = [INPUT[kind], TUNABLE[kind] or "ext.force.y"]
     vrs = [fmu.vr[n] for n in names]
     old = twin.main.getReal(vrs)
     good = [0.5 * x + 1.0 for x in old]
-    bad_vr = fmu.vr[FIXED[kind]]  # checked for its range first
-    for call_vrs, values in (([bad_vr] + vrs, [math.nan] + good), (vrs + [bad_vr], good + [-1e30])):
-        twin.refused(lambda: twin.main.setReal(call_vrs, values), "fmi2SetReal", FIXED[kind])
+    bad = OTHER_INPUT[kind]
+    for call_vrs, values in (([fmu.vr[bad]] + vrs, [math.nan] + good),
+                             (vrs + [fmu.vr[bad]], good + [-1e30])):
+        twin.refused(lambda: twin.main.setReal(call_vrs, values), "fmi2SetReal", bad)
         assert twin.main.getReal(vrs) == old
         twin.step(3)
 
 
 def test_output_and_fixed_parameter_after_initialization_are_refused(kind, twin):
+    """Setting an output, or a fixed parameter once initialized (even to its own value):
+    fmi2Error naming the variable and the rule; every variable as before."""
     fmu = twin.fmu
     twin.step(5)
     out, fixed = fmu.outputs[0], FIXED[kind]
@@ -480,6 +486,8 @@ def test_bad_steps_are_refused_and_change_nothing(twin):
 
 
 def test_step_past_the_stop_time_is_refused(kind, fmu):
+    """Stop time 0.01 s: a step beyond it is fmi2Error and changes nothing; a step up to it is
+    fine, and none after it."""
     logger = Logger()
     slave = instantiate(fmu, "stop", logger)
     try:
@@ -522,6 +530,8 @@ def test_step_needing_too_many_internal_steps_is_refused_at_once(kind, fmu):
     (0.0, None, -1.0, ["tolerance = -1.0", "positive"]),
 ])
 def test_bad_experiment_is_refused(kind, fmu, start_time, stop, tolerance, words):
+    """fmi2SetupExperiment with a non-finite start, a stop before the start or not finite, a
+    negative tolerance: fmi2Error, and the defaults stand."""
     logger = Logger()
     slave = instantiate(fmu, "experiment", logger)
     try:

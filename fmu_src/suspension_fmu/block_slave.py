@@ -13,8 +13,7 @@ import json
 import math
 from pathlib import Path
 
-from .fmi2slave import ERROR, Fmi2Slave
-from .guards import Refused, checked, is_number, never_raises, no_variables
+from .guards import GuardedSlave, Refused, checked, is_number, never_raises
 from .variables import FmuVariable
 
 DATA_FILE = "block.json"
@@ -42,7 +41,7 @@ def variables(signals):
     return out
 
 
-class BlockSlave(Fmi2Slave):
+class BlockSlave(GuardedSlave):
     """One block as an FMI 2.0 co-simulation slave."""
 
     block_class = None  # set by the generated script: the vendored block class
@@ -64,27 +63,7 @@ class BlockSlave(Fmi2Slave):
 
     # -- errors -------------------------------------------------------------------------------
 
-    def _error(self, text):
-        self.log(text, ERROR)
-
-    def _refused_result(self, name, args):
-        if name.startswith("get_"):
-            n = len(args[0]) if args else 0
-            return {"get_real": [0.0] * n, "get_integer": [0] * n, "get_boolean": [False] * n,
-                    "get_string": [""] * n}[name]
-        if name == "do_step":
-            return False
-        if name == "_get_fmu_state":
-            return {"error": "the FMU state could not be taken"}
-        return None
-
     # -- values -------------------------------------------------------------------------------
-
-    def _variable(self, vr, function):
-        if not (isinstance(vr, int) and 0 <= vr < len(self.spec)):
-            raise Refused(f"{function}: value reference {vr} does not exist (Real variables: "
-                          f"0..{len(self.spec) - 1})")
-        return self.spec[vr]
 
     @never_raises
     def set_real(self, vrs, values):
@@ -148,25 +127,11 @@ class BlockSlave(Fmi2Slave):
             self.values[vr] = float(out[self.names[vr]])
         self.fresh = True
 
-    get_integer = no_variables("get_integer", "fmi2GetInteger", "Integer")
-    get_boolean = no_variables("get_boolean", "fmi2GetBoolean", "Boolean")
-    get_string = no_variables("get_string", "fmi2GetString", "String")
-    set_integer = no_variables("set_integer", "fmi2SetInteger", "Integer")
-    set_boolean = no_variables("set_boolean", "fmi2SetBoolean", "Boolean")
-    set_string = no_variables("set_string", "fmi2SetString", "String")
-
     # -- FMI calls ----------------------------------------------------------------------------
 
     @never_raises
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
-        if not math.isfinite(start_time):
-            raise Refused(f"fmi2SetupExperiment: startTime = {start_time}: must be a finite number")
-        if stop_time is not None and not (math.isfinite(stop_time) and stop_time >= start_time):
-            raise Refused(f"fmi2SetupExperiment: stopTime = {stop_time}: must be finite and not "
-                          f"before startTime = {start_time!r} s")
-        if tolerance is not None and not (math.isfinite(tolerance) and tolerance > 0.0):
-            raise Refused(f"fmi2SetupExperiment: tolerance = {tolerance}: must be positive and finite")
-        self.start_time, self.stop_time = float(start_time), stop_time
+        self._set_experiment(start_time, stop_time, tolerance)
         self.time = self.start_time
         self.fresh = False
 
@@ -286,13 +251,6 @@ class BlockSlave(Fmi2Slave):
             if not (is_number(state[key]) and math.isfinite(state[key])):
                 return f"{key} = {state[key]!r}: must be a finite number"
         return ""
-
-    @staticmethod
-    def _fmu_state_to_bytes(state):
-        try:
-            return json.dumps(state, allow_nan=False).encode("utf-8")
-        except Exception as exc:  # noqa: BLE001 - a state that cannot be written reads back as an error
-            return json.dumps({"error": f"the FMU state could not be serialized: {exc}"}).encode("utf-8")
 
     @classmethod
     def _fmu_state_from_bytes(cls, data):

@@ -10,7 +10,10 @@ refused callback returns to pythonfmu's binary). Python 3.9 standard library onl
 """
 
 import functools
+import json
 import math
+
+from .fmi2slave import ERROR, Fmi2Slave
 
 
 class Refused(Exception):
@@ -58,3 +61,58 @@ def no_variables(name, function, kind):
 
 def is_number(value):
     return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+class GuardedSlave(Fmi2Slave):
+    """What every slave of this project shares: errors logged as fmi2Error, the results a
+    refused callback returns, value references checked, Real variables only, the experiment's
+    times checked, the FMU state written as JSON. A subclass sets `spec` (its variables)."""
+
+    spec = ()
+
+    def _error(self, text):
+        self.log(text, ERROR)
+
+    def _refused_result(self, name, args):
+        """What a refused callback returns: what pythonfmu's C++ can convert without error."""
+        if name.startswith("get_"):
+            n = len(args[0]) if args else 0
+            return {"get_real": [0.0] * n, "get_integer": [0] * n, "get_boolean": [False] * n,
+                    "get_string": [""] * n}[name]
+        if name == "do_step":
+            return False
+        if name == "_get_fmu_state":
+            return {"error": "the FMU state could not be taken"}
+        return None
+
+    def _variable(self, vr, function):
+        if not (isinstance(vr, int) and 0 <= vr < len(self.spec)):
+            raise Refused(f"{function}: value reference {vr} does not exist (Real variables: "
+                          f"0..{len(self.spec) - 1})")
+        return self.spec[vr]
+
+    # These FMUs have Real variables only (the shim refuses these calls before they get here).
+    get_integer = no_variables("get_integer", "fmi2GetInteger", "Integer")
+    get_boolean = no_variables("get_boolean", "fmi2GetBoolean", "Boolean")
+    get_string = no_variables("get_string", "fmi2GetString", "String")
+    set_integer = no_variables("set_integer", "fmi2SetInteger", "Integer")
+    set_boolean = no_variables("set_boolean", "fmi2SetBoolean", "Boolean")
+    set_string = no_variables("set_string", "fmi2SetString", "String")
+
+    def _set_experiment(self, start_time, stop_time, tolerance):
+        """fmi2SetupExperiment's arguments checked, then kept as start_time, stop_time."""
+        if not math.isfinite(start_time):
+            raise Refused(f"fmi2SetupExperiment: startTime = {start_time}: must be a finite number")
+        if stop_time is not None and not (math.isfinite(stop_time) and stop_time >= start_time):
+            raise Refused(f"fmi2SetupExperiment: stopTime = {stop_time}: must be finite and not "
+                          f"before startTime = {start_time!r} s")
+        if tolerance is not None and not (math.isfinite(tolerance) and tolerance > 0.0):
+            raise Refused(f"fmi2SetupExperiment: tolerance = {tolerance}: must be positive and finite")
+        self.start_time, self.stop_time = float(start_time), stop_time
+
+    @staticmethod
+    def _fmu_state_to_bytes(state):
+        try:
+            return json.dumps(state, allow_nan=False).encode("utf-8")
+        except Exception as exc:  # noqa: BLE001 - a state that cannot be written reads back as an error
+            return json.dumps({"error": f"the FMU state could not be serialized: {exc}"}).encode("utf-8")

@@ -21,8 +21,7 @@ import math
 from pathlib import Path
 
 from . import interface
-from .fmi2slave import ERROR, Fmi2Slave
-from .guards import Refused, is_number, no_variables, checked, never_raises
+from .guards import GuardedSlave, Refused, checked, is_number, never_raises
 
 MODEL_FILE = "model.json"  # the parsed model file (model.toml beside it is for people)
 TABLES_FILE = "tables.npz"
@@ -30,7 +29,7 @@ VARIANT_FILE = "variant.json"
 STATE_FORMAT = 2  # version of the JSON the FMU state serializes to (2: 6-DOF chassis, rack, wheel load)
 
 
-class SuspensionSlave(Fmi2Slave):
+class SuspensionSlave(GuardedSlave):
     """One suspension corner as an FMI 2.0 co-simulation slave."""
 
     core = None  # the vendored `suspension` package, set by the generated script
@@ -70,28 +69,7 @@ class SuspensionSlave(Fmi2Slave):
 
     # -- errors -----------------------------------------------------------------------------
 
-    def _error(self, text):
-        self.log(text, ERROR)
-
-    def _refused_result(self, name, args):
-        """What a refused callback returns: what pythonfmu's C++ can convert without error."""
-        if name.startswith("get_"):
-            n = len(args[0]) if args else 0
-            return {"get_real": [0.0] * n, "get_integer": [0] * n, "get_boolean": [False] * n,
-                    "get_string": [""] * n}[name]
-        if name == "do_step":
-            return False
-        if name == "_get_fmu_state":
-            return {"error": "the FMU state could not be taken"}
-        return None
-
     # -- values -------------------------------------------------------------------------------
-
-    def _variable(self, vr, function):
-        if not (isinstance(vr, int) and 0 <= vr < len(self.spec)):
-            raise Refused(f"{function}: value reference {vr} does not exist (Real variables: "
-                          f"0..{len(self.spec) - 1})")
-        return self.spec[vr]
 
     @never_raises
     def set_real(self, vrs, values):
@@ -173,14 +151,6 @@ class SuspensionSlave(Fmi2Slave):
         for vr0, vr1, k0, k1 in self._runs(corner):
             values[vr0:vr1] = out[k0:k1]
         self.fresh = True
-
-    # The FMU has Real variables only (the shim refuses these calls before they get here).
-    get_integer = no_variables("get_integer", "fmi2GetInteger", "Integer")
-    get_boolean = no_variables("get_boolean", "fmi2GetBoolean", "Boolean")
-    get_string = no_variables("get_string", "fmi2GetString", "String")
-    set_integer = no_variables("set_integer", "fmi2SetInteger", "Integer")
-    set_boolean = no_variables("set_boolean", "fmi2SetBoolean", "Boolean")
-    set_string = no_variables("set_string", "fmi2SetString", "String")
 
     # -- building the corner ----------------------------------------------------------------
 
@@ -286,14 +256,7 @@ class SuspensionSlave(Fmi2Slave):
 
     @never_raises
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
-        if not math.isfinite(start_time):
-            raise Refused(f"fmi2SetupExperiment: startTime = {start_time}: must be a finite number")
-        if stop_time is not None and not (math.isfinite(stop_time) and stop_time >= start_time):
-            raise Refused(f"fmi2SetupExperiment: stopTime = {stop_time}: must be finite and not "
-                          f"before startTime = {start_time!r} s")
-        if tolerance is not None and not (math.isfinite(tolerance) and tolerance > 0.0):
-            raise Refused(f"fmi2SetupExperiment: tolerance = {tolerance}: must be positive and finite")
-        self.start_time, self.stop_time = float(start_time), stop_time
+        self._set_experiment(start_time, stop_time, tolerance)
 
     @never_raises
     def enter_initialization_mode(self):
@@ -423,13 +386,6 @@ class SuspensionSlave(Fmi2Slave):
             if not (is_number(state["ride_height"]) and math.isfinite(state["ride_height"])):
                 return f"ride_height = {state['ride_height']!r}: must be a finite number"
         return ""
-
-    @staticmethod
-    def _fmu_state_to_bytes(state):
-        try:
-            return json.dumps(state, allow_nan=False).encode("utf-8")
-        except Exception as exc:  # noqa: BLE001 - a state that cannot be written reads back as an error
-            return json.dumps({"error": f"the FMU state could not be serialized: {exc}"}).encode("utf-8")
 
     @classmethod
     def _fmu_state_from_bytes(cls, data):

@@ -173,11 +173,13 @@ class Corner:
     """One corner: model data, interpolation tables, state, inputs and outputs."""
 
     def __init__(self, model, tables=None, max_step=DEFAULT_MAX_STEP, ride_height=None,
-                 external_tyre=False):
+                 external_tyre=False, native=False):
         """`ride_height` (m): the chassis origin's height above a road at world Z = 0 at which
         the corner rests at design travel, if known (a restored state); by default solved
         from the model (the corner under its own weight). `external_tyre`: the built-in
-        vertical tyre is off; the wheel load comes in as the load_* inputs."""
+        vertical tyre is off; the wheel load comes in as the load_* inputs. `native`: step with
+        the compiled kernel (suspension.kernel) when its library is available; True asks for
+        it (falls back to Python without one, see `self.native`), "required" refuses to."""
         self.model = model
         self.tables = tables if tables is not None else Tables.build(model)
         self.max_step = max_step
@@ -216,6 +218,31 @@ class Corner:
         self.inputs["pos_z"] = self.ride_height
         self.t, self.s, self.sd = 0.0, 0.0, 0.0
         self._cache = self._values = self._held = None
+        self._kernel = self._native_kernel(native)
+
+    @property
+    def native(self):
+        """True when `advance` runs the compiled kernel."""
+        return self._kernel is not None
+
+    def _native_kernel(self, native):
+        if not native:
+            return None
+        from . import kernel  # only when asked: it may compile the library on first use
+        library = kernel.load()
+        if library is None:
+            if native == "required":
+                raise RuntimeError("the corner's compiled step (suspension/native/corner_step.c) "
+                                   "is not available: no library beside suspension/kernel.py, "
+                                   "no $SUSPENSION_KERNEL and no C compiler to build one")
+            return None
+        names = [name for name in kernel.S if name not in ("S_T", "S_S", "S_SD", "S_SIZE")]
+        if names != ["S_" + name.upper() for name in INPUTS]:
+            raise RuntimeError("suspension/native/corner_layout.h lists the inputs in another "
+                               "order than suspension.corner.INPUTS")
+        compiled = kernel.Kernel(self, library, tables=getattr(self.tables, "kernel_block", None))
+        self.tables.kernel_block = compiled.tables  # read-only: every corner of these tables shares it
+        return compiled
 
     def _index_scalars(self):
         na, ne = self.na, self.ne
@@ -274,6 +301,8 @@ class Corner:
         self.model, self.springs, self.dampers = model, springs, dampers
         self.k_t, self.c_t = model.tyre.stiffness, model.tyre.damping
         self._cache = self._values = self._last_end = None
+        if getattr(self, "_kernel", None) is not None:
+            self._kernel.update_laws(self)
 
     def set_state(self, t=None, travel=None, rate=None):
         if travel is not None:
@@ -302,6 +331,10 @@ class Corner:
                               "take a smaller solver.max_step or smaller input rates")
         return TravelError(f"travel {s:+.6g} m is beyond the reach of the mechanism "
                            f"({self.s_min:+.6g} .. {self.s_max:+.6g} m) at t = {self.t + tau:.6g} s")
+
+    def _rack_error(self, u, tau):
+        return TravelError(f"rack {u:+.6g} m is beyond the rack range of the tables "
+                           f"({self.u_min:+.6g} .. {self.u_max:+.6g} m) at t = {self.t + tau:.6g} s")
 
     def _check_travel(self, s, what):
         if not (self.s_min <= s <= self.s_max):
@@ -420,8 +453,7 @@ class Corner:
         u = hold.u + (hold.ud + 0.5 * hold.ua * tau) * tau
         ud = hold.ud + hold.ua * tau
         if self.steered and not (self.u_min <= u <= self.u_max):
-            raise TravelError(f"rack {u:+.6g} m is beyond the rack range of the tables "
-                              f"({self.u_min:+.6g} .. {self.u_max:+.6g} m) at t = {self.t + tau:.6g} s")
+            raise self._rack_error(u, tau)
         sc = self.tables.scalars(s, u)
         if hold.rotating:
             dR, w = hold.delta(tau)
@@ -570,6 +602,8 @@ class Corner:
                              f"{self.max_step:.6g} s (solver.max_step), more than the bound "
                              f"{MAX_INTERNAL_STEPS}: take a shorter communication step (at most "
                              f"{MAX_INTERNAL_STEPS * self.max_step:.6g} s) or a larger solver.max_step")
+        if self._kernel is not None:
+            return self._advance_native(t_end, step, n)
         h = step / n
         hold = self._hold()
         s, sd = self.s, self.sd
@@ -586,6 +620,23 @@ class Corner:
         moved = self._continue_inputs(hold, step)
         self.s, self.sd, self.t = s, sd, t_end
         self._last_end = None if moved else (s, sd, hold.key, state)
+        self._cache = self._values = None
+        return n
+
+    def _advance_native(self, t_end, step, n):
+        """`advance` by the compiled kernel: the same integration, the same faults."""
+        code, s, sd, inputs = self._kernel.advance(self.s, self.sd, self.inputs, step, n)
+        if code:
+            value, tau = float(self._kernel.err[0]), float(self._kernel.err[1])
+            if code == self._kernel.BEYOND_RACK:
+                raise self._rack_error(value, tau)
+            if code in (self._kernel.BEYOND_TRAVEL, self._kernel.DIVERGED):
+                raise self._reach_error(value, tau)
+            raise RuntimeError(f"the corner's compiled step failed with status {code}")
+        if inputs != list(self.inputs.values()):
+            self.inputs = dict(zip(INPUTS, inputs))
+        self.s, self.sd, self.t = s, sd, t_end
+        self._last_end = None
         self._cache = self._values = None
         return n
 

@@ -1,0 +1,300 @@
+"""The compiled step (suspension/native/corner_step.c) against the Python core, its reference.
+
+- every shipped case on every model it applies to, driven through both paths with the same
+  inputs at every row: travel and rate at every row, every output every tenth row, to 1e-12 of
+  each one's peak (the event bisection included: both locate the same switches);
+- motions the cases do not cover (a turning, rolling chassis; a moving rack; tyre forces and an
+  external wheel load; lift-off and landing; the stops);
+- faults: the same exception and the same message, and the state left as it was;
+- the layout: the header's input slots are suspension.corner.INPUTS; a corrupt block is refused;
+- threads: two instances stepped on two threads give what they give one after the other.
+"""
+
+import json
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy.util import read_csv
+
+from conftest import MODELS, corner, model
+from suspension import kernel
+from suspension.corner import INPUTS, Corner, InputError, TravelError
+from suspension_fmu.interface import INPUTS as FMU_INPUTS
+
+ROOT = Path(__file__).resolve().parents[1]
+CASES = ROOT / "cases"
+CORNERS = ("swing_arm", "double_wishbone", "hmmwv_front", "hmmwv_rear")
+AGREE = 1e-12  # of peak
+
+pytestmark = pytest.mark.skipif(kernel.load() is None, reason="no C compiler for the compiled step")
+
+
+def shipped_cases():
+    out = []
+    for sidecar in sorted(CASES.glob("*.json")):
+        models = json.loads(sidecar.read_text())["models"]
+        out += [(name, sidecar.stem) for name in CORNERS if models is None or name in models]
+    return out
+
+
+def pair(name, **kwargs):
+    """(Python corner, native corner) of one model, sharing its tables."""
+    if name == "hmmwv_rear":  # not in conftest's cache: load once here
+        python = Corner(model_file(name), **kwargs)
+        return python, Corner(python.model, tables=python.tables, native="required", **kwargs)
+    return corner(name, **kwargs), corner(name, native="required", **kwargs)
+
+
+_MODELS = {}
+
+
+def model_file(name):
+    if name not in _MODELS:
+        from suspension.model import load_model
+        _MODELS[name] = load_model(MODELS / f"{name}.toml")
+    return _MODELS[name]
+
+
+def drive(corners, rows, names, every=10):
+    """Step every corner through the rows (inputs set at each row, advance to the next), in
+    equilibrium at the start. Returns per corner rows of [s, sd, outputs...] every `every` rows
+    (the outputs are Python's: they differ only through the state)."""
+    keys = [FMU_INPUTS[n] for n in names]
+    table = np.stack([np.asarray(rows[n], float) for n in names], axis=1)
+    times = np.asarray(rows["time"], float)
+    outputs = [[] for _ in corners]
+    for c in corners:
+        c.set_inputs(dict(zip(keys, table[0].tolist())))
+        c.set_state(t=0.0, travel=0.0, rate=0.0)
+        c.set_state(travel=c.equilibrium())
+    for k in range(len(times) - 1):
+        for j, c in enumerate(corners):
+            c.set_inputs(dict(zip(keys, table[k].tolist())))
+            c.advance(times[k + 1])
+            if k % every == 0:
+                outputs[j].append([c.s, c.sd] + c.output_values())
+    return outputs
+
+
+_UNITS = {}
+
+
+def units(c):
+    """Unit of each of the corner's outputs (the FMU's), cached per model."""
+    key = c.model.source_file
+    if key not in _UNITS:
+        from suspension_fmu.interface import outputs
+        by_name = {v.name: v.unit for v in outputs(c.model)}
+        by_name["travel_actuator.force"] = "N"  # the core's, not an FMU output
+        _UNITS[key] = [by_name[n] for n in c.output_names]
+    return _UNITS[key]
+
+
+def floors(c):
+    """The model's own scales of length, speed, acceleration and angle: its travel range, the
+    speed of a fall through it, gravity, and 1 rad (camber and toe are angles of unit
+    vectors). A corner at rest has a travel, a rate, an acceleration and a camber change of
+    round-off, computed from terms of these sizes."""
+    reach = c.s_max - c.s_min
+    return {"m": reach, "m/s": (c.g * reach) ** 0.5, "m/s2": c.g, "rad": 1.0}
+
+
+def assert_agree(reference, native, names, unit_of, floor):
+    """Each column to AGREE of the largest peak among the columns of its unit, or of the
+    model's scale of that unit (`floors`) if larger. Per unit, not per column: a column that is
+    zero in exact arithmetic (the travel actuator's force in forward dynamics, the travel of a
+    corner at rest) has a peak of round-off, and its error is the round-off of the
+    kilonewtons (metres) it is computed from."""
+    peak = np.max(np.abs(reference), axis=0)
+    largest = dict(floor)
+    for unit, p in zip(unit_of, peak):
+        largest[unit] = max(largest.get(unit, 0.0), p)
+    scale = np.array([largest[unit] for unit in unit_of])
+    error = np.max(np.abs(native - reference), axis=0)
+    worst = int(np.argmax(error / np.maximum(scale, 1e-300)))
+    assert np.all(error <= AGREE * scale), (names[worst], error[worst], peak[worst], scale[worst])
+
+
+def assert_runs_agree(python, out_py, out_c):
+    """Rows of [travel, travel rate, outputs...] of the two paths (travel, rate: m, m/s)."""
+    names = ["travel (state)", "travel rate (state)"] + python.output_names
+    assert_agree(np.asarray(out_py), np.asarray(out_c), names, ["m", "m/s"] + units(python),
+                 floors(python))
+
+
+@pytest.mark.parametrize("name,case", shipped_cases())
+def test_every_case_steps_the_same_in_c_and_in_python(name, case):
+    python, native = pair(name)
+    rows = read_csv(str(CASES / f"{case}.csv"))
+    names = list(rows.dtype.names[1:])
+    beyond = name in json.loads((CASES / f"{case}.json").read_text())["settings"].get("beyond_reach", [])
+    if beyond:  # both refuse the same road at the same row, with the same message
+        messages = []
+        for c in (python, native):
+            with pytest.raises(InputError) as refused:
+                drive([c], rows, names)
+            messages.append((str(refused.value), c.t))
+        assert messages[0] == messages[1]
+        return
+    out_py, out_c = drive([python, native], rows, names, every=5)
+    assert native.native and not python.native
+    assert_runs_agree(python, out_py, out_c)
+
+
+MOTIONS = {
+    "heave bump with lift-off": {"road_z": 0.0, "road_dz": 1.5},
+    "turning and rolling chassis": {"spin": 40.0, "spin_acc": 5.0, "angvel_x": 0.4, "angvel_z": 0.6,
+                                    "angacc_x": -2.0, "angacc_y": 1.0, "vel_x": 20.0, "acc_y": 6.0,
+                                    "roll": 0.03, "pitch": -0.02, "yaw": 1.0},
+    "tyre forces": {"spin": 30.0, "tyre_fx": 3000.0, "tyre_fy": -4000.0, "angvel_z": 0.2},
+    "moving rack": {"rack": -0.01, "rack_v": 0.05, "rack_a": -0.2, "angvel_z": 0.3, "spin": 20.0},
+}
+
+
+def schedule(motion, t):
+    """The inputs at t: the motion's, the road_dz motion as a bump that comes down again."""
+    inputs = dict(MOTIONS[motion])
+    if motion.startswith("heave"):
+        z = 0.06 * np.sin(np.pi * min(t, 0.1) / 0.1) if t < 0.1 else 0.0
+        inputs = {"road_z": float(z), "road_dz": float(0.06 * np.pi / 0.1 * np.cos(np.pi * t / 0.1)) if t < 0.1 else 0.0}
+    return inputs
+
+
+@pytest.mark.parametrize("motion", MOTIONS)
+@pytest.mark.parametrize("name", ("swing_arm", "double_wishbone", "hmmwv_front"))
+def test_motions_step_the_same_in_c_and_in_python(name, motion):
+    python, native = pair(name)
+    if motion == "moving rack" and not python.steered:
+        pytest.skip("the model is not steered")
+    out = [[], []]
+    for j, c in enumerate((python, native)):
+        c.set_inputs(schedule(motion, 0.0))
+        c.set_state(travel=c.equilibrium())
+        for k in range(300):
+            c.set_inputs(schedule(motion, k * 1e-3))
+            c.advance((k + 1) * 1e-3)
+            out[j].append([c.s, c.sd] + c.output_values())
+    assert_runs_agree(python, *out)
+    if motion.startswith("heave"):  # the tyre left the road and came back: events happened
+        load = np.array(out[0])[:, 2 + python.output_names.index("tyre.force.z")]
+        assert load.min() == 0.0 and load[-1] > 0.0
+
+
+def test_external_wheel_load_steps_the_same():
+    python, native = pair("hmmwv_front", external_tyre=True)
+    out = [[], []]
+    for j, c in enumerate((python, native)):
+        c.set_inputs({"load_fz": c.static_tyre_load, "load_fx": 800.0, "load_my": -250.0,
+                      "angvel_z": 0.2, "spin": 10.0})
+        c.set_state(travel=c.equilibrium())
+        for k in range(200):
+            c.set_inputs({"load_fz": c.static_tyre_load * (1.0 + 0.3 * np.sin(30.0 * k * 1e-3))})
+            c.advance((k + 1) * 1e-3)
+            out[j].append([c.s, c.sd] + c.output_values())
+    assert_runs_agree(python, *out)
+
+
+def test_tunable_laws_reach_the_compiled_step():
+    """A spring rate changed after the start (set_force_laws) steps the same in both."""
+    import dataclasses
+    python, native = pair("double_wishbone")
+    base = python.model
+    spring = next(iter(base.springs))
+    changed = dataclasses.replace(base, springs={**base.springs, spring: dataclasses.replace(
+        base.springs[spring], stiffness=1.3 * base.springs[spring].stiffness)})
+    ends = []
+    for c in (python, native):
+        c.set_force_laws(changed)
+        c.set_inputs({"road_z": 0.01})
+        for k in range(100):
+            c.advance((k + 1) * 1e-3)
+        ends.append((c.s, c.sd))
+    assert abs(ends[0][0] - ends[1][0]) <= AGREE * abs(ends[0][0])
+    reference = corner("double_wishbone", native="required")
+    reference.set_inputs({"road_z": 0.01})
+    for k in range(100):
+        reference.advance((k + 1) * 1e-3)
+    assert abs(reference.s - ends[1][0]) > 1e-6  # the change took effect
+
+
+def fault(c, inputs, steps=50):
+    """(exception type, message, state) of the step that fails; the state is the one before it."""
+    c.set_inputs(inputs)
+    for k in range(steps):
+        before = c.snapshot()
+        try:
+            c.advance(c.t + 1e-3)
+        except InputError as exc:
+            assert c.snapshot() == before  # nothing changed
+            return type(exc), str(exc), before
+    raise AssertionError(f"no fault in {steps} steps")
+
+
+FAULTS = {  # inputs -> (exception, what the message says)
+    "travel": ({"road_z": 0.05, "road_dz": 10.0}, TravelError, "beyond the reach"),
+    "rack": ({"rack": "near the end", "rack_v": 0.2}, TravelError, "rack range"),
+    "diverged": ({"acc_z": 1.7e308, "acc_x": -1.7e308, "acc_y": 1.7e308}, InputError, "diverged"),
+}
+
+
+@pytest.mark.parametrize("case", FAULTS)
+def test_faults_are_the_same_in_c_and_in_python(case):
+    """The same exception, the same message (same travel, same time), the state before the
+    failed step kept (the same to round-off)."""
+    python, native = pair("hmmwv_front")
+    inputs, kind, says = FAULTS[case]
+    if inputs.get("rack") == "near the end":
+        inputs = dict(inputs, rack=python.u_max - 1e-3)
+    (k_py, m_py, st_py), (k_c, m_c, st_c) = [fault(c, inputs, steps=200) for c in (python, native)]
+    assert k_py is k_c is kind and type(k_py) is type
+    assert m_py == m_c and says in m_py
+    assert np.allclose(st_c, st_py, rtol=1e-12, atol=1e-15)
+
+
+def test_the_header_lists_the_inputs_in_their_order():
+    slots = [k for k in kernel.S if k not in ("S_T", "S_S", "S_SD", "S_SIZE")]
+    assert slots == ["S_" + n.upper() for n in INPUTS]
+    assert kernel.S["S_SIZE"] == 3 + len(INPUTS)
+
+
+def test_a_corrupt_block_is_refused():
+    native = corner("swing_arm", native="required")
+    tables = native._kernel.tables.copy()
+    tables[kernel.T["T_NA"]] += 1  # a load vector of the wrong length
+    with pytest.raises(RuntimeError, match="refuses its data"):
+        kernel.Kernel(native, native._kernel.lib, tables=tables)
+    tables = native._kernel.tables.copy()
+    tables[kernel.T["T_MAGIC"]] = 0.0
+    with pytest.raises(RuntimeError, match="refuses its data"):
+        kernel.Kernel(native, native._kernel.lib, tables=tables)
+
+
+def test_instances_share_the_tables_block():
+    a, b = corner("double_wishbone", native="required"), corner("double_wishbone", native="required")
+    assert a._kernel.tables is b._kernel.tables
+    assert a._kernel.work is not b._kernel.work and a._kernel.state is not b._kernel.state
+
+
+def run_alone(c, steps):
+    c.set_inputs({"road_z": 0.02, "angvel_z": 0.4, "spin": 25.0, "rack_v": 0.02})
+    for k in range(steps):
+        c.advance((k + 1) * 1e-3)
+    return c.s, c.sd
+
+
+def test_two_threads_step_as_one_after_the_other():
+    serial = [run_alone(corner("double_wishbone", native="required"), 400) for _ in range(2)]
+    threaded = [None, None]
+    corners = [corner("double_wishbone", native="required") for _ in range(2)]
+
+    def work(j):
+        threaded[j] = run_alone(corners[j], 400)
+
+    threads = [threading.Thread(target=work, args=(j,)) for j in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert threaded == serial

@@ -42,9 +42,9 @@ def shipped_cases():
 def pair(name, **kwargs):
     """(Python corner, native corner) of one model, sharing its tables."""
     if name == "hmmwv_rear":  # not in conftest's cache: load once here
-        python = Corner(model_file(name), **kwargs)
+        python = Corner(model_file(name), native=False, **kwargs)
         return python, Corner(python.model, tables=python.tables, native="required", **kwargs)
-    return corner(name, **kwargs), corner(name, native="required", **kwargs)
+    return corner(name, native=False, **kwargs), corner(name, native="required", **kwargs)
 
 
 _MODELS = {}
@@ -144,7 +144,7 @@ def test_every_case_steps_the_same_in_c_and_in_python(name, case):
 
 
 MOTIONS = {
-    "heave bump with lift-off": {"road_z": 0.0, "road_dz": 1.5},
+    "heave bump with lift-off": None,  # schedule()
     "turning and rolling chassis": {"spin": 40.0, "spin_acc": 5.0, "angvel_x": 0.4, "angvel_z": 0.6,
                                     "angacc_x": -2.0, "angacc_y": 1.0, "vel_x": 20.0, "acc_y": 6.0,
                                     "roll": 0.03, "pitch": -0.02, "yaw": 1.0},
@@ -153,13 +153,17 @@ MOTIONS = {
 }
 
 
+BUMP_HEIGHT, BUMP_LENGTH = 0.06, 0.04  # m, s: a half-sine the wheel flies off (all models)
+
+
 def schedule(motion, t):
-    """The inputs at t: the motion's, the road_dz motion as a bump that comes down again."""
-    inputs = dict(MOTIONS[motion])
+    """The inputs at t: the motion's; the heave motion a half-sine bump in the road."""
     if motion.startswith("heave"):
-        z = 0.06 * np.sin(np.pi * min(t, 0.1) / 0.1) if t < 0.1 else 0.0
-        inputs = {"road_z": float(z), "road_dz": float(0.06 * np.pi / 0.1 * np.cos(np.pi * t / 0.1)) if t < 0.1 else 0.0}
-    return inputs
+        if t >= BUMP_LENGTH:
+            return {"road_z": 0.0, "road_dz": 0.0}
+        w = np.pi / BUMP_LENGTH
+        return {"road_z": float(BUMP_HEIGHT * np.sin(w * t)), "road_dz": float(BUMP_HEIGHT * w * np.cos(w * t))}
+    return dict(MOTIONS[motion])
 
 
 @pytest.mark.parametrize("motion", MOTIONS)
@@ -298,3 +302,31 @@ def test_two_threads_step_as_one_after_the_other():
     for t in threads:
         t.join()
     assert threaded == serial
+
+
+def test_the_fmu_ships_the_compiled_step_and_steps_with_it(fmus):
+    """The FMU carries _corner_step.so beside its copy of kernel.py and, loaded by fmpy in this
+    process, its corner steps with that library; its outputs are the native core's and the
+    Python core's to AGREE (per unit; this driver sets the rows' inputs, not fmpy's hold)."""
+    import sys
+    from fmpy import simulate_fmu
+
+    fmu = fmus["hmmwv_front"]
+    shipped = list(Path(fmu.dir, "resources").glob("suspension_*/_corner_step.so"))
+    assert len(shipped) == 1
+    rows = read_csv(str(CASES / "bump_50mm.csv"))
+    result = simulate_fmu(str(fmu.dir), input=rows, stop_time=0.3, output_interval=1e-3)
+    loaded = [m for name, m in sys.modules.items()
+              if name.startswith("suspension_") and name.endswith(".kernel") and m._library]
+    assert any(Path(m._library._name).resolve() == shipped[0].resolve() for m in loaded)
+    python, native = pair("hmmwv_front")
+    names = list(rows.dtype.names[1:])
+    cut = rows[rows["time"] <= 0.3 + 1e-9]
+    out_py, out_c = drive([python, native], cut, names, every=1)
+    positions = [python.output_names.index(n) for n in fmu.outputs]
+    fmu_rows = np.column_stack([np.asarray(result[n], float) for n in fmu.outputs])[1:]
+    core_c = np.asarray(out_c)[:, 2:][:, positions]
+    assert fmu_rows.shape == core_c.shape
+    unit_of = [units(python)[k] for k in positions]
+    for core in (core_c, np.asarray(out_py)[:, 2:][:, positions]):
+        assert_agree(core, fmu_rows, list(fmu.outputs), unit_of, floors(python))

@@ -173,13 +173,14 @@ class Corner:
     """One corner: model data, interpolation tables, state, inputs and outputs."""
 
     def __init__(self, model, tables=None, max_step=DEFAULT_MAX_STEP, ride_height=None,
-                 external_tyre=False, native=False):
+                 external_tyre=False, native=True):
         """`ride_height` (m): the chassis origin's height above a road at world Z = 0 at which
         the corner rests at design travel, if known (a restored state); by default solved
         from the model (the corner under its own weight). `external_tyre`: the built-in
         vertical tyre is off; the wheel load comes in as the load_* inputs. `native`: step with
-        the compiled kernel (suspension.kernel) when its library is available; True asks for
-        it (falls back to Python without one, see `self.native`), "required" refuses to."""
+        the compiled kernel (suspension.kernel) when its library is available (True, falls
+        back to Python without one: see `self.native`; "required" refuses to); False steps in
+        Python, the reference."""
         self.model = model
         self.tables = tables if tables is not None else Tables.build(model)
         self.max_step = max_step
@@ -627,18 +628,22 @@ class Corner:
         """`advance` by the compiled kernel: the same integration, the same faults."""
         code, s, sd, inputs = self._kernel.advance(self.s, self.sd, self.inputs, step, n)
         if code:
-            value, tau = float(self._kernel.err[0]), float(self._kernel.err[1])
-            if code == self._kernel.BEYOND_RACK:
-                raise self._rack_error(value, tau)
-            if code in (self._kernel.BEYOND_TRAVEL, self._kernel.DIVERGED):
-                raise self._reach_error(value, tau)
-            raise RuntimeError(f"the corner's compiled step failed with status {code}")
+            self._raise_native(code)
         if inputs != list(self.inputs.values()):
             self.inputs = dict(zip(INPUTS, inputs))
         self.s, self.sd, self.t = s, sd, t_end
         self._last_end = None
         self._cache = self._values = None
         return n
+
+    def _raise_native(self, code):
+        """The exception the Python path raises for what the compiled step reported."""
+        value, tau = float(self._kernel.err[0]), float(self._kernel.err[1])
+        if code == self._kernel.BEYOND_RACK:
+            raise self._rack_error(value, tau)
+        if code in (self._kernel.BEYOND_TRAVEL, self._kernel.DIVERGED):
+            raise self._reach_error(value, tau)
+        raise RuntimeError(f"the corner's compiled step failed with status {code}")
 
     def _continue_inputs(self, hold, step):
         """Inputs at the end of a step, as the hold carried them (True if any changed)."""
@@ -710,6 +715,12 @@ class Corner:
         """Outputs as a list in the order of `output_names` (cheaper than `evaluate`)."""
         if self._values is not None:
             return self._values
+        if self._kernel is not None:
+            code, values = self._kernel.outputs(self.s, self.sd, self.inputs)
+            if code:
+                self._raise_native(code)
+            self._values = values
+            return values
         sc, x, more = self.load_vector(details=True)
         u, ud = more["u"], more["ud"]
         values = self.tables.rows.dot(self.s, u, np.array(x)).tolist()

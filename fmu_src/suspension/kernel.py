@@ -31,7 +31,9 @@ NATIVE = Path(__file__).with_name("native")
 HEADER = NATIVE / "corner_layout.h"
 SOURCE = NATIVE / "corner_step.c"
 LIBRARY_NAME = "_corner_step.so"
-CFLAGS = ("-std=c11", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-fno-math-errno")
+# As the shim's (suspension_fmu/native.py): the same source and compiler give the same bytes.
+CFLAGS = ("-std=c11", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-fno-math-errno", "-s",
+          "-Wl,--build-id=sha1", "-Wl,--hash-style=gnu")
 
 
 def read_enums(text):
@@ -62,6 +64,9 @@ DEFINES = read_defines(HEADER.read_text())
 T, L = LAYOUT["corner_tables"], LAYOUT["corner_laws"]
 SP, DP, CV = LAYOUT["spring_record"], LAYOUT["damper_record"], LAYOUT["curve_record"]
 S, W, STATUS = LAYOUT["corner_state"], LAYOUT["corner_work"], LAYOUT["corner_status"]
+
+
+LAYOUT_TERMS, RACK_TERMS = 28, 7  # corner_step.c's BASE_TERMS, RACK_TERMS
 
 
 def state_slot(name):
@@ -97,11 +102,22 @@ def tables_block(corner):
         "T_U_MAX": corner.u_max, "T_Z_WC0": corner.z_wc0, "T_GRAVITY": corner.g,
         "T_SPIN_SIGN": corner.spin_sign,
         "T_OFF_COEF": put(coef), "T_OFF_RACK": put(weights.nodes), "T_OFF_LAM": put(weights.lam),
+        "T_NR": len(tables.row_names), "T_OFF_ROWS_Y": put(tables.rows.y),
+        "T_OFF_ROWS_D": put(tables.rows.d), "T_OUTBOARD": corner.outboard,
+        "T_NO": len(corner.output_names),
     }
+    first = 1 + LAYOUT_TERMS + (RACK_TERMS if corner.steered else 0)
+    if corner._element_terms != list(range(first, first + corner.ne)):
+        raise RuntimeError("the load basis has its element forces elsewhere than corner_step.c expects")
     block = np.concatenate(pieces)
     for name, value in values.items():
         block[T[name]] = value
     block[T["T_SIZE"]] = len(block)
+    # The Python tables read the reaction rows from the block from now on: one copy in memory.
+    shape = tables.rows.y.shape
+    for name, slot in (("y", "T_OFF_ROWS_Y"), ("d", "T_OFF_ROWS_D")):
+        start = int(block[T[slot]])
+        setattr(tables.rows, name, block[start:start + int(np.prod(shape))].reshape(shape))
     return block
 
 
@@ -184,7 +200,7 @@ def compile_library(output):
             shutil.copyfile(path, Path(tmp, path.name))
         command = [compiler, *CFLAGS, f"-ffile-prefix-map={tmp}=.", "-o", "lib.so", SOURCE.name, "-lm"]
         result = subprocess.run(command, cwd=tmp, capture_output=True, text=True,
-                                env=dict(os.environ, LC_ALL="C"))
+                                env=dict(os.environ, LC_ALL="C", SOURCE_DATE_EPOCH="0"))
         if result.returncode != 0:
             raise RuntimeError(f"compiling {SOURCE.name} failed ({' '.join(command)}):\n{result.stderr}")
         partial = output.with_name(output.name + f".{os.getpid()}.tmp")
@@ -203,9 +219,9 @@ def library_path():
         return Path(named)
     beside = Path(__file__).with_name(LIBRARY_NAME)
     if beside.is_file():
-        return beside
-    if not SOURCE.is_file() or sys.platform != "linux":
-        return None
+        return beside if sys.platform == "linux" else None
+    if not SOURCE.is_file() or sys.platform != "linux" or Path(__file__).parent.name != "suspension":
+        return None  # an FMU's copy of the core (suspension_<tag>) never compiles where it runs
     cached = _cache_dir() / f"corner_step-{source_hash()}.so"
     if not cached.is_file():
         try:
@@ -228,6 +244,8 @@ def load():
             lib.corner_advance.argtypes = [pointer, pointer, pointer, pointer, ctypes.c_double,
                                            ctypes.c_int, pointer]
             lib.corner_advance.restype = ctypes.c_int
+            lib.corner_outputs.argtypes = [pointer, pointer, pointer, pointer, pointer, pointer]
+            lib.corner_outputs.restype = ctypes.c_int
             lib.corner_check_layout.argtypes = [pointer, pointer, pointer]
             lib.corner_check_layout.restype = ctypes.c_int
             _library = lib
@@ -254,11 +272,14 @@ class Kernel:
         self.tables = tables_block(corner) if tables is None else tables
         self.laws = laws_block(corner)
         self.state = np.zeros(S["S_SIZE"])
-        self.work = np.zeros(W["W_BLOCK"] + 4 * int(self.tables[T["T_NSC"]]))
+        nsc, nr, nb = (int(self.tables[T[k]]) for k in ("T_NSC", "T_NR", "T_NA"))
+        self.work = np.zeros(W["W_BLOCK"] + 4 * nsc + 4 * nr * (nb + 1))
+        self.out = np.zeros(int(self.tables[T["T_NO"]]))
         self.err = np.zeros(4)
         self._args = (_pointer(self.tables), _pointer(self.laws), _pointer(self.state),
                       _pointer(self.work))
         self._err = _pointer(self.err)
+        self._out = _pointer(self.out)
         code = library.corner_check_layout(self._args[0], self._args[1], self._err)
         if code:
             raise RuntimeError(f"the corner's compiled step refuses its data (check {self.err[0]:g}, "
@@ -284,3 +305,11 @@ class Kernel:
         if code:
             return code, s, sd, None
         return code, float(st[S["S_S"]]), float(st[S["S_SD"]]), st[S["S_ROAD_Z"]:S["S_SIZE"]].tolist()
+
+    def outputs(self, s, sd, inputs):
+        """(status, the outputs in Corner.output_names order as a list, or None)."""
+        st = self.state
+        st[S["S_S"]], st[S["S_SD"]] = s, sd
+        st[S["S_ROAD_Z"]:S["S_SIZE"]] = list(inputs.values())
+        code = self.lib.corner_outputs(*self._args, self._out, self._err)
+        return code, (None if code else self.out.tolist())

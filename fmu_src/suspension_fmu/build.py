@@ -19,7 +19,8 @@ plus the shim's):
     binaries/win64/<id>.dll                   pythonfmu's win64 binary
     resources/slavemodule.txt                 the script's module name (read by the binary)
     resources/<id>_<tag>.py                   the generated slave script (SCRIPT)
-    resources/suspension_<tag>/               the dynamics core
+    resources/suspension_<tag>/               the dynamics core, with its compiled step
+                                              (_corner_step.so, linux64; suspension/kernel.py)
     resources/suspension_fmu_<tag>/           the adapter (ADAPTER_FILES)
     resources/model.json, model.toml          the model file: parsed (read at run time), as written
     resources/variant.json, tables.npz        mirroring, the kinematic tables
@@ -36,6 +37,7 @@ import tempfile
 from pathlib import Path
 
 import suspension
+from suspension import kernel
 from suspension.corner import INPUTS, Corner
 from suspension.mechanism import Mechanism, check_mechanism
 from suspension.model import load_model, mirror, model_to_json
@@ -95,6 +97,7 @@ def sources_digest(model_path, variant=b""):
     h = hashlib.sha256()
     parts = [Path(model_path).read_bytes(), variant]
     parts += [p.read_bytes() for p in sorted(CORE_DIR.glob("*.py"))]
+    parts += [p.read_bytes() for p in sorted((CORE_DIR / "native").glob("*"))]
     parts += [(ADAPTER_DIR / f).read_bytes() for f in ADAPTER_FILES]
     parts += [p.read_bytes() for p in sorted((ADAPTER_DIR / "native").glob("*"))]
     parts.append(pythonfmu_version().encode())
@@ -162,6 +165,7 @@ def build_fmu(model_path, dist, progress=print, mirrored=False, nodes=None):
         (resources / "model.json").write_text(model_to_json(model_path, source_file=model_path.name))
         (resources / "variant.json").write_text(variant_text + "\n")
         _copy_package(CORE_DIR, resources / core_name, [p.name for p in CORE_DIR.glob("*.py")])
+        _copy_compiled_step(resources / core_name, progress, model.name)
         _copy_package(ADAPTER_DIR, resources / adapter_name, ADAPTER_FILES)
         (resources / "requirements.txt").write_text(_requirements())
         script = f"{identifier}_{tag}"
@@ -189,6 +193,16 @@ def build_fmu(model_path, dist, progress=print, mirrored=False, nodes=None):
         packaging.write_reproducible_zip(fmu, target)
     progress(f"{model.name}: wrote {target}")
     return target
+
+
+def _copy_compiled_step(core_dir, progress, name):
+    """The core's compiled step (suspension/kernel.py), compiled for linux64 beside the core's
+    kernel.py, and the layout header it reads. Without a compiler the FMU steps in Python."""
+    (core_dir / "native").mkdir()
+    shutil.copy(kernel.HEADER, core_dir / "native" / kernel.HEADER.name)
+    shutil.copy(kernel.SOURCE, core_dir / "native" / kernel.SOURCE.name)  # for people: the code it runs
+    progress(f"{name}: compiling the corner's step")
+    kernel.compile_library(core_dir / kernel.LIBRARY_NAME)
 
 
 def _copy_package(src, dest, files):

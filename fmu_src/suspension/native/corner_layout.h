@@ -38,6 +38,11 @@ enum corner_tables {
     T_OFF_COEF,                   /* [4][NI][NU][NSC], highest power first */
     T_OFF_RACK,                   /* [NU] rack nodes (m) */
     T_OFF_LAM,                    /* [NU] barycentric weights of the rack nodes */
+    T_NR,                         /* reaction rows (suspension.tables.row_names) */
+    T_OFF_ROWS_Y,                 /* [NI + 1][NU][NR][NA + 1] reaction rows at the travel nodes */
+    T_OFF_ROWS_D,                 /* [NI + 1][NU][NR][NA + 1] their slopes in travel (spline) */
+    T_OUTBOARD,                   /* +1 or -1: the spin axis turned outboard, for camber and toe */
+    T_NO,                         /* outputs of corner_outputs (Corner.output_names) */
     T_HEADER
 };
 
@@ -87,11 +92,15 @@ enum corner_state {
     S_SIZE
 };
 
-/* work: per instance, not state: the rack-contracted coefficients of one travel interval,
- * kept while the rack holds still (a held rack then costs what an unsteered corner does).
- * W_BLOCK + 4 * NSC doubles; W_VALID = 0 empties it (after the tables change). */
+/* work: per instance, not state: what the rack weights give for one travel interval, kept
+ * while the rack holds still (a held rack then costs what an unsteered corner does).
+ *   W_BLOCK ...             [4][NSC] the scalars' coefficients at (W_U, W_I)
+ *   W_BLOCK + 4 NSC ...     [4][NR][NA + 1] the rows' values and slopes at both ends of
+ *                           interval W_ROWS_I, at rack W_ROWS_U (y0, y1, d0, d1)
+ * W_VALID = 0 (W_ROWS_VALID = 0) empties a cache. */
 enum corner_work {
     W_VALID, W_U, W_I,
+    W_ROWS_VALID, W_ROWS_U, W_ROWS_I,
     W_BLOCK
 };
 
@@ -110,6 +119,8 @@ enum corner_status {
 
 int corner_advance(const double *tables, const double *laws, double *state, double *work,
                    double step, int internal_steps, double *err);
+int corner_outputs(const double *tables, const double *laws, const double *state, double *work,
+                   double *out, double *err);
 int corner_check_layout(const double *tables, const double *laws, double *err);
 
 #endif

@@ -26,8 +26,10 @@
 
 typedef struct {
     const double *tab, *laws, *coef, *rack, *lam;
+    const double *rows_y, *rows_d;
     double *work;
-    int na, ne, ns, nd, nsc, ni, nu, steered, external;
+    int na, ne, ns, nd, nsc, ni, nu, steered, external, nr, nb, no;
+    double outboard;
     double s0, h, s_min, s_max, u_min, u_max, z_wc0, g, spin_sign, k_t, c_t, radius;
     int iL, iLs, iLu, iwc;
     uint64_t damper_bits;
@@ -50,6 +52,14 @@ typedef struct {
     int code;
     double value, tau;
 } Fault;
+
+/* Everything one evaluation of the right-hand side finds (Corner._terms with details). */
+typedef struct {
+    double sc[CORNER_MAX_SCALARS];
+    double x[CORNER_MAX_TERMS + 1]; /* the full basis: x[0] = s'', then the load vector */
+    double acc, u, ud, w[3], wc[3], v_rel[3], zr, penetration, fz;
+    uint64_t regime;
+} Terms;
 
 /* -- rotations (suspension.frames) ------------------------------------------------------- */
 
@@ -143,6 +153,12 @@ static int load_model(const double *tab, const double *laws, double *work, Model
     m->coef = tab + (int64_t)tab[T_OFF_COEF];
     m->rack = tab + (int64_t)tab[T_OFF_RACK];
     m->lam = tab + (int64_t)tab[T_OFF_LAM];
+    m->nr = (int)tab[T_NR];
+    m->nb = m->na + 1;
+    m->no = (int)tab[T_NO];
+    m->rows_y = tab + (int64_t)tab[T_OFF_ROWS_Y];
+    m->rows_d = tab + (int64_t)tab[T_OFF_ROWS_D];
+    m->outboard = tab[T_OUTBOARD];
     m->k_t = laws[L_K_TYRE];
     m->c_t = laws[L_C_TYRE];
     m->radius = laws[L_RADIUS];
@@ -155,7 +171,8 @@ static int load_model(const double *tab, const double *laws, double *work, Model
     if (m->na != terms || m->ne != m->ns + m->nd || (int)laws[L_NS] != m->ns
         || (int)laws[L_ND] != m->nd || m->nsc > CORNER_MAX_SCALARS || m->nsc < m->iwc + 24
         || m->nu < 1 || m->nu > CORNER_MAX_RACK_NODES || m->na > CORNER_MAX_TERMS || m->ni < 1
-        || 1 + 2 * m->ns + m->nd > 63 || !(m->h > 0.0)) {
+        || 1 + 2 * m->ns + m->nd > 63 || !(m->h > 0.0) || m->nr < 1
+        || m->no != m->nr + 10 + 3 * m->ne + 24) {
         err[0] = 3.0;
         return CORNER_BAD_LAYOUT;
     }
@@ -163,6 +180,27 @@ static int load_model(const double *tab, const double *laws, double *work, Model
     m->damper_bits = 0;
     for (int j = 0; j < m->nd; j++) m->damper_bits |= first << j;
     return CORNER_OK;
+}
+
+/* Barycentric weights of the rack nodes at u (suspension.tables.RackWeights). */
+static void rack_weights(const Model *m, double u, double *w) {
+    int nu = m->nu, node = -1;
+    if (nu == 1) {
+        w[0] = 1.0;
+        return;
+    }
+    for (int k = 0; k < nu; k++)
+        if (m->rack[k] == u) node = k;
+    if (node >= 0) { /* on a node: the formula would divide by zero */
+        for (int k = 0; k < nu; k++) w[k] = k == node ? 1.0 : 0.0;
+        return;
+    }
+    double sum = 0.0;
+    for (int k = 0; k < nu; k++) {
+        w[k] = m->lam[k] / (u - m->rack[k]);
+        sum += w[k];
+    }
+    for (int k = 0; k < nu; k++) w[k] /= sum;
 }
 
 /* The coefficients of travel interval i contracted with the rack weights at u: [4][NSC],
@@ -174,19 +212,7 @@ static const double *rack_block(const Model *m, double u, int i) {
     size_t power = (size_t)m->ni * nu * nsc;
     const double *c = m->coef + (size_t)i * nu * nsc;
     double w[CORNER_MAX_RACK_NODES];
-    int node = -1;
-    for (int k = 0; k < nu; k++)
-        if (m->rack[k] == u) node = k;
-    if (node >= 0) {
-        for (int k = 0; k < nu; k++) w[k] = k == node ? 1.0 : 0.0;
-    } else {
-        double sum = 0.0;
-        for (int k = 0; k < nu; k++) {
-            w[k] = m->lam[k] / (u - m->rack[k]);
-            sum += w[k];
-        }
-        for (int k = 0; k < nu; k++) w[k] /= sum;
-    }
+    rack_weights(m, u, w);
     for (int p = 0; p < 4; p++) {
         double *row = b + (size_t)p * nsc;
         const double *cp = c + p * power;
@@ -316,8 +342,8 @@ static void hold_delta(const Hold *H, double tau, double dR[3][3], double w[3]) 
 
 /* -- the right-hand side (Corner._terms) ------------------------------------------------------ */
 
-static int rhs(const Model *m, double s, double sd, double tau, const Hold *H, Point *out,
-               Fault *fault) {
+static int terms(const Model *m, double s, double sd, double tau, const Hold *H, Terms *T,
+                 Fault *fault) {
     if (!(m->s_min <= s && s <= m->s_max)) {
         fault->code = isfinite(s) ? CORNER_BEYOND_TRAVEL : CORNER_DIVERGED;
         fault->value = s;
@@ -332,9 +358,9 @@ static int rhs(const Model *m, double s, double sd, double tau, const Hold *H, P
         fault->tau = tau;
         return fault->code;
     }
-    double sc[CORNER_MAX_SCALARS];
+    double *sc = T->sc, *w = T->w;
     scalars(m, s, u, sc);
-    double dR[3][3], w[3], n[3], f[3], Fe[3], Me[3];
+    double dR[3][3], n[3], f[3], Fe[3], Me[3];
     if (H->rotating) {
         hold_delta(H, tau, dR, w);
         apply_transpose(dR, H->n0, n);
@@ -346,14 +372,17 @@ static int rhs(const Model *m, double s, double sd, double tau, const Hold *H, P
             Fe[0] = Fe[1] = Fe[2] = Me[0] = Me[1] = Me[2] = 0.0;
         }
     } else {
-        memcpy(w, H->w0, sizeof w);
+        memcpy(w, H->w0, 3 * sizeof(double));
         memcpy(n, H->n0, sizeof n);
         memcpy(f, H->f0, sizeof f);
         memcpy(Fe, H->Fe0, sizeof Fe);
         memcpy(Me, H->Me0, sizeof Me);
     }
     int k = m->iwc;
-    double wc[3] = {sc[k], sc[k + 1], m->z_wc0 + s};
+    double *wc = T->wc, *v_rel = T->v_rel;
+    wc[0] = sc[k];
+    wc[1] = sc[k + 1];
+    wc[2] = m->z_wc0 + s;
     double wc_rate[3] = {sc[k + 2] * sd + sc[k + 4] * ud, sc[k + 3] * sd + sc[k + 5] * ud, sd};
     double pz = H->p0[2] + (H->vw[2] + 0.5 * H->aw[2] * tau) * tau;
     double vz = H->vw[2] + H->aw[2] * tau;
@@ -361,7 +390,7 @@ static int rhs(const Model *m, double s, double sd, double tau, const Hold *H, P
     double zr = H->zr + H->dzr * tau;
     double penetration = zr - (zw - m->radius);
     uint64_t regime = 0;
-    double fz = 0.0, v_rel[3];
+    double fz = 0.0;
     cross(w, wc, v_rel);
     for (int c = 0; c < 3; c++) v_rel[c] += wc_rate[c];
     if (penetration > 0.0 && !m->external) {
@@ -389,10 +418,12 @@ static int rhs(const Model *m, double s, double sd, double tau, const Hold *H, P
     }
     double p = H->p + H->pd * tau;
     double w0 = w[0], w1 = w[1], w2 = w[2];
-    double x[CORNER_MAX_TERMS] = {
+    double base[BASE_TERMS] = {
         sd * sd, p * sd, H->pd, p * p, f[0], f[1], f[2], H->al[0], H->al[1], H->al[2],
         w0 * w0, w1 * w1, w2 * w2, w0 * w1, w0 * w2, w1 * w2, w0 * sd, w1 * sd, w2 * sd,
         w0 * p, w1 * p, w2 * p, F[0], F[1], F[2], M[0], M[1], M[2]};
+    double *x = T->x + 1;
+    memcpy(x, base, sizeof base);
     int nx = BASE_TERMS;
     if (m->steered) {
         double extra[RACK_TERMS] = {H->ua, sd * ud, ud * ud, p * ud, w0 * ud, w1 * ud, w2 * ud};
@@ -414,8 +445,23 @@ static int rhs(const Model *m, double s, double sd, double tau, const Hold *H, P
     }
     double acc = 0.0;
     for (int j = 0; j < m->na; j++) acc += sc[j] * x[j];
-    out->acc = acc;
-    out->regime = regime;
+    T->x[0] = T->acc = acc;
+    T->regime = regime;
+    T->u = u;
+    T->ud = ud;
+    T->zr = zr;
+    T->penetration = penetration;
+    T->fz = fz;
+    return CORNER_OK;
+}
+
+static int rhs(const Model *m, double s, double sd, double tau, const Hold *H, Point *out,
+               Fault *fault) {
+    Terms T;
+    int e = terms(m, s, sd, tau, H, &T, fault);
+    if (e) return e;
+    out->acc = T.acc;
+    out->regime = T.regime;
     return CORNER_OK;
 }
 
@@ -502,7 +548,7 @@ static int substep(const Model *m, double *s, double *sd, Point *state, double t
 }
 
 /* The inputs at the end of a step, as the hold carried them (Corner._continue_inputs). */
-static void continue_inputs(const Model *m, const Hold *H, double step, double *st) {
+static void continue_inputs(const Model *m, Hold *H, double step, double *st) {
     int moving = H->dzr != 0.0 || H->pd != 0.0 || H->ud != 0.0 || H->ua != 0.0 || H->rotating;
     for (int c = 0; c < 3; c++) moving |= H->vw[c] != 0.0 || H->aw[c] != 0.0;
     if (!moving) return;
@@ -529,9 +575,127 @@ static void continue_inputs(const Model *m, const Hold *H, double step, double *
     }
     if (H->rotating) {
         double R[3][3];
-        multiply((double (*)[3])H->R0, dR, R);
+        multiply(H->R0, dR, R);
         matrix_to_euler(R, &st[S_ROLL], &st[S_PITCH], &st[S_YAW]);
     }
+}
+
+/* -- outputs (Corner.output_values) ------------------------------------------------------------ */
+
+/* The reaction rows' values and slopes at both ends of travel interval i, contracted with the
+ * rack weights at u: [4][NR][NB] (y0, y1, d0, d1), from the work block when it holds (u, i). */
+static const double *rows_block(const Model *m, double u, int i) {
+    double *work = m->work, *b = work + W_BLOCK + 4 * (size_t)m->nsc;
+    if (work[W_ROWS_VALID] != 0.0 && work[W_ROWS_U] == u && work[W_ROWS_I] == (double)i) return b;
+    size_t n = (size_t)m->nr * m->nb, node = (size_t)m->nu * n;
+    double w[CORNER_MAX_RACK_NODES];
+    rack_weights(m, u, w);
+    memset(b, 0, 4 * n * sizeof(double));
+    for (int k = 0; k < m->nu; k++) {
+        double wk = w[k];
+        if (wk == 0.0) continue;
+        const double *y0 = m->rows_y + i * node + k * n, *y1 = y0 + node;
+        const double *d0 = m->rows_d + i * node + k * n, *d1 = d0 + node;
+        for (size_t j = 0; j < n; j++) {
+            b[j] += wk * y0[j];
+            b[n + j] += wk * y1[j];
+            b[2 * n + j] += wk * d0[j];
+            b[3 * n + j] += wk * d1[j];
+        }
+    }
+    work[W_ROWS_VALID] = 1.0;
+    work[W_ROWS_U] = u;
+    work[W_ROWS_I] = (double)i;
+    return b;
+}
+
+/* rows(s, u) @ x: the Hermite cubic of each row's terms (suspension.tables.Spline.dot). */
+static void reaction_rows(const Model *m, double s, double u, const double *x, double *out) {
+    int i = (int)((s - m->s0) / m->h);
+    i = i < 0 ? 0 : (i > m->ni - 1 ? m->ni - 1 : i);
+    double t = s - (m->s0 + i * m->h), h = m->h;
+    size_t n = (size_t)m->nr * m->nb;
+    const double *b = rows_block(m, u, i);
+    for (int r = 0; r < m->nr; r++) {
+        double c[4] = {0.0, 0.0, 0.0, 0.0};
+        for (int k = 0; k < m->nb; k++) {
+            size_t j = (size_t)r * m->nb + k;
+            double y0 = b[j], y1 = b[n + j], d0 = b[2 * n + j], d1 = b[3 * n + j];
+            double secant = (y1 - y0) / h, tt = (d0 + d1 - 2.0 * secant) / h;
+            c[0] += tt / h * x[k];
+            c[1] += ((secant - d0) / h - tt) * x[k];
+            c[2] += d0 * x[k];
+            c[3] += y0 * x[k];
+        }
+        out[r] = ((c[0] * t + c[1]) * t + c[2]) * t + c[3];
+    }
+}
+
+CORNER_API int corner_outputs(const double *tables, const double *laws, const double *state,
+                              double *work, double *out, double *err) {
+    Model m;
+    int e = load_model(tables, laws, work, &m, err);
+    if (e) return e;
+    Hold H;
+    hold_init(&m, state, &H);
+    Fault fault = {0, 0.0, 0.0};
+    Terms T;
+    double s = state[S_S], sd = state[S_SD];
+    if ((e = terms(&m, s, sd, 0.0, &H, &T, &fault))) {
+        err[0] = fault.value;
+        err[1] = fault.tau;
+        return e;
+    }
+    const double *sc = T.sc, *x = T.x;
+    double *o = out;
+    reaction_rows(&m, s, T.u, x, o);
+    o += m.nr;
+    int k = m.iwc;
+    double ex = m.outboard * sc[k + 6], ey = m.outboard * sc[k + 7], ez = m.outboard * sc[k + 8];
+    *o++ = s;
+    *o++ = sd;
+    *o++ = x[0];
+    *o++ = T.wc[0];
+    *o++ = T.wc[1];
+    *o++ = T.wc[2];
+    *o++ = -asin(ez < -1.0 ? -1.0 : (ez > 1.0 ? 1.0 : ez));
+    *o++ = atan2(ex, fabs(ey));
+    *o++ = T.fz;
+    *o++ = T.penetration;
+    int first_element = 1 + BASE_TERMS + (m.steered ? RACK_TERMS : 0);
+    for (int j = 0; j < m.ne; j++) {
+        *o++ = x[first_element + j];
+        *o++ = sc[m.iL + j];
+        *o++ = j < m.ns ? -sc[m.iLs + j] : sc[m.iLs + j] * sd + sc[m.iLu + j] * T.ud;
+    }
+    /* the wheel state, world axes (Corner._wheel_state) */
+    double pos[3], vel[3], v[3], omega[3], axis[3], out3[3], carrier_c[3][3], carrier[3][3];
+    apply(H.R0, T.wc, pos);
+    for (int c = 0; c < 3; c++) {
+        pos[c] += state[S_POS_X + c];
+        v[c] = H.v0[c] + T.v_rel[c];
+    }
+    apply(H.R0, v, vel);
+    int q = m.iwc + 6;
+    double sign = m.spin_sign, spin = state[S_SPIN];
+    for (int c = 0; c < 3; c++) axis[c] = sign * sc[q + c];
+    for (int c = 0; c < 3; c++)
+        omega[c] = T.w[c] + sc[q + 3 + c] * sd + sc[q + 6 + c] * T.ud + spin * axis[c];
+    for (int r = 0; r < 3; r++)
+        for (int c = 0; c < 3; c++) carrier_c[r][c] = sc[q + 9 + 3 * r + c];
+    multiply(H.R0, carrier_c, carrier);
+    for (int c = 0; c < 3; c++) *o++ = pos[c];
+    for (int c = 0; c < 3; c++) *o++ = vel[c];
+    apply(H.R0, omega, out3);
+    for (int c = 0; c < 3; c++) *o++ = out3[c];
+    apply(H.R0, axis, out3);
+    for (int c = 0; c < 3; c++) *o++ = out3[c];
+    for (int r = 0; r < 3; r++)
+        for (int c = 0; c < 3; c++) *o++ = carrier[r][c];
+    *o++ = pos[0];
+    *o++ = pos[1];
+    *o++ = T.zr;
+    return CORNER_OK;
 }
 
 CORNER_API int corner_check_layout(const double *tables, const double *laws, double *err) {

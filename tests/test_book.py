@@ -11,23 +11,8 @@ import pytest
 
 from conftest import corner, model
 from suspension.mechanism import Mechanism
-
-# Seed 001, eq 4.332 in O2, mm (signs chosen as documented in models/double_wishbone.toml).
-R_EG2 = np.array([-155.0, 5.0, 115.0]) * 1e-3
-R_FG2 = np.array([-155.0, 5.0, -115.0]) * 1e-3
-R_GG2 = np.array([120.0, -4.0, 0.0]) * 1e-3
-I2 = np.diag([1.5e-3, 38e-3, 38e-3])  # kg m^2, principal, in O2
-W2, A2 = 12.266, 10.642  # rad/s, rad/s^2 about Z2
-
-
-def travel_state_for_arm_rotation(mech, body, axis, omega, alpha, s=0.0):
-    """(s, ds/dt, d2s/dt2) giving `body` the angular velocity/acceleration about `axis`."""
-    st = mech.analyse(s)
-    i = mech.index[body]
-    ratio = float(st.jw[i] @ axis)  # rad per m of travel
-    sd = omega / ratio
-    sdd = (alpha - float(st.kw[i] @ axis) * sd * sd) / ratio
-    return sd, sdd
+from suspension_fmu.book import (A2, I2, R_EG2, R_FG2, R_GG2, W2, hand_rate_of_angular_momentum,
+                                 lower_wishbone_balance, travel_state_for_arm_rotation)
 
 
 def test_model_has_the_seed_geometry():
@@ -41,26 +26,9 @@ def test_model_has_the_seed_geometry():
 
 
 def test_book_lower_wishbone_moment_balance():
-    m = model("double_wishbone")
-    c = corner("double_wishbone")
-    mech = Mechanism(m)
-    z2 = np.array(m.bodies["lower_arm"].axes)[2]  # chassis components of Z2
-    sd, sdd = travel_state_for_arm_rotation(mech, "lower_arm", z2, W2, A2)
-    loads = {name: 0.0 for name in list(m.springs) + list(m.dampers)}
-    rows = c.inverse_dynamics(0.0, sd, sdd, fz=0.0, **loads)
-    to_o2 = np.array(m.bodies["lower_arm"].axes)  # at design travel the arm is at design
-
-    def force(joint):
-        return to_o2 @ np.array([rows[f"{joint}.force.{k}"] for k in "xyz"])
-
-    fe, ff, fg = force("E"), force("F"), force("G")
-    eq436 = (R_EG2[1] * fe[2] - R_EG2[2] * fe[1]) + (R_FG2[1] * ff[2] - R_FG2[2] * ff[1]) + \
-            (R_GG2[1] * fg[2] - R_GG2[2] * fg[1])
-    eq437 = (R_EG2[2] * fe[0] - R_EG2[0] * fe[2]) + (R_FG2[2] * ff[0] - R_FG2[0] * ff[2]) + \
-            (R_GG2[2] * fg[0] - R_GG2[0] * fg[2])
-    eq438 = (R_EG2[0] * fe[1] - R_EG2[1] * fe[0]) + (R_FG2[0] * ff[1] - R_FG2[1] * ff[0]) + \
-            (R_GG2[0] * fg[1] - R_GG2[1] * fg[0])
-    scale = max(np.abs(np.concatenate([fe, ff, fg]))) * 0.3  # N*m: typical moment of these forces
+    b = lower_wishbone_balance(model("double_wishbone"), corner("double_wishbone"))
+    eq436, eq437, eq438 = b["moments"]
+    scale = b["scale"]  # N*m: typical moment of these forces
     assert scale > 1.0  # the reactions are not trivially zero
     assert eq436 == pytest.approx(0.0, abs=1e-9 * scale)
     assert eq437 == pytest.approx(0.0, abs=1e-9 * scale)
@@ -70,8 +38,7 @@ def test_book_lower_wishbone_moment_balance():
     w = np.array([0.0, 0.0, W2])
     assert np.cross(w, I2 @ w) == pytest.approx(np.zeros(3), abs=1e-15)
     # The spherical and in-line joints carry no moment.
-    for joint in "EFG":
-        assert np.abs([rows[f"{joint}.moment.{k}"] for k in "xyz"]).max() < 1e-9 * scale
+    assert b["joint_moment"] < 1e-9 * scale
 
 
 def test_book_reactions_are_the_body_frame_outputs():
@@ -87,23 +54,6 @@ def test_book_reactions_are_the_body_frame_outputs():
         f = np.array([chassis[f"{joint}.force.{k}"] for k in "xyz"])
         fb = np.array([body[f"{joint}.force_body.{k}"] for k in "xyz"])
         assert fb == pytest.approx(to_o2 @ f, rel=1e-8, abs=1e-8 * np.abs(f).max())
-
-
-def hand_rate_of_angular_momentum(m, pivot, omega_arm, spin):
-    """dH/dt about the pivot of arm + wheel turning at constant omega_arm, wheel spinning."""
-    total = np.zeros(3)
-    for name, body in m.bodies.items():
-        inertia = body.inertia_chassis()
-        r = np.array(body.com) - pivot
-        a = np.cross(omega_arm, np.cross(omega_arm, r))  # centripetal, constant rate
-        w = omega_arm.copy()
-        alpha = np.zeros(3)
-        if name == "wheel":
-            e = np.array(m.wheel_joint.axis)
-            w = w + spin * e
-            alpha = spin * np.cross(omega_arm, e)  # the spin axis turns with the arm
-        total += inertia @ alpha + np.cross(w, inertia @ w) + body.mass * np.cross(r, a)
-    return total
 
 
 @pytest.mark.parametrize("spin", [0.0, 50.0, -80.0])

@@ -30,10 +30,12 @@ import numpy as np
 import pytest
 from fmpy import simulate_fmu
 from fmpy.fmi1 import FMICallException
-from fmpy.simulation import Input
 from fmpy.util import read_csv
 
 from conftest import MODEL_NAMES, corner, model
+from suspension_fmu import case_checks
+from suspension_fmu.case_checks import (fit_damped_cosine, half_cycle_fits, lock_in, peak,
+                                        wheel_hop_prediction)
 
 ROOT = Path(__file__).resolve().parents[1]
 CASES = ROOT / "cases"
@@ -179,97 +181,7 @@ def test_the_road_the_corner_sees_is_continuous(fmus, name):
     assert old_jumps.max() > 1e-6
 
 
-# -- the corner at rest: wheel rate and effective mass, no time simulation --------------------
-
-def static_wheel_load(ext, travel):
-    """(F_s, b) of the external-tyre corner at `travel`, at rest: the corner's reduced equation
-    is s'' = a(s) + b(s) F in the vertical wheel load F (wheel_load.force.z), so F_s = -a / b is
-    the load that holds the wheel there and b = ds''/dF."""
-    ext.set_state(travel=travel, rate=0.0)
-    ext.set_inputs({"load_fz": 0.0})
-    a = ext.evaluate()["travel_acc"]
-    ext.set_inputs({"load_fz": 1000.0})
-    b = (ext.evaluate()["travel_acc"] - a) / 1000.0
-    return -a / b, b
-
-
-def wheel_hop_prediction(name, road_z, delta=1e-4):
-    """What the core says of the wheel-hop mode at the static travel on a road at `road_z`
-    (chassis fixed at its start pose, built-in tyre), without a time simulation:
-
-    - the static travel: the corner's equilibrium (`Corner.equilibrium`);
-    - m_eff = dF / ds'': the vertical force at the wheel per unit travel acceleration, at rest,
-      of the external-tyre corner (`wheel_load.force.z` acts at the wheel centre, on the same
-      vertical line as the built-in tyre's force at the contact point, so it is the same
-      generalised force); the inverse of the reduced equation's coefficient of that force;
-    - k_w = dF_s/ds: the change of the static wheel load between travels s +- delta (the
-      linearised wheel rate: k_spring MR^2 and the change of the motion ratio under load);
-    - k_spring MR^2 from the spring's rate and motion ratio there, for comparison;
-    - f_n = sqrt((k_tyre + k_w) / m_eff) / 2 pi;
-    - the wheel damping in bump and rebound, c MR_damper^2 + c_tyre (the damper's motion
-      ratio = damper velocity / travel rate), and their damping ratios.
-    """
-    from suspension.forces import SpringLaw
-
-    m = model(name)
-    rest = corner(name)
-    rest.set_inputs({"road_z": road_z})
-    s = rest.equilibrium()
-    ext = corner(name, external_tyre=True)
-    f_plus, _ = static_wheel_load(ext, s + delta)
-    f_minus, _ = static_wheel_load(ext, s - delta)
-    _, b = static_wheel_load(ext, s)
-    k_w, m_eff = (f_plus - f_minus) / (2.0 * delta), 1.0 / b
-    ext.set_inputs({"load_fz": 0.0})
-    ext.set_state(travel=s, rate=0.01)
-    out = ext.evaluate()
-    (spring_name, spring), = m.springs.items()
-    (damper_name, damper), = m.dampers.items()
-    law, length = SpringLaw(spring), out[f"{spring_name}.length"]
-    k_spring = (law(length - 1e-6) - law(length + 1e-6)) / 2e-6
-    mr_damper = out[f"{damper_name}.velocity"] / 0.01
-    k_t, c_t = m.tyre.stiffness, m.tyre.damping
-    w_n = math.sqrt((k_t + k_w) / m_eff)
-    c_bump = damper.bump * mr_damper ** 2 + c_t
-    c_rebound = damper.rebound * mr_damper ** 2 + c_t
-    return {"travel": s, "k_w": k_w, "m_eff": m_eff, "k_t": k_t, "c_t": c_t,
-            "k_spring_mr2": k_spring * out[f"{spring_name}.motion_ratio"] ** 2,
-            "w_n": w_n, "f_n": w_n / (2.0 * math.pi), "c_bump": c_bump, "c_rebound": c_rebound,
-            "zeta_bump": c_bump / (2.0 * m_eff * w_n), "zeta_rebound": c_rebound / (2.0 * m_eff * w_n),
-            "stops": (spring.bump_stop, spring.rebound_stop), "spring": spring_name}
-
-
 # -- wheel hop --------------------------------------------------------------------------------
-
-def damped_cosine(t, s_inf, a, b, sigma, w_d):
-    return s_inf + np.exp(-sigma * t) * (a * np.cos(w_d * t) + b * np.sin(w_d * t))
-
-
-def fit_damped_cosine(t, x, s_inf, w_guess, sigma_guess):
-    """(w_n, zeta, rms residual) of x(t) ~ s_inf + e^(-sigma t) (a cos w_d t + b sin w_d t),
-    least squares over (a, b, sigma, w_d) with the end value s_inf given; w_n^2 = w_d^2 + sigma^2."""
-    from scipy.optimize import curve_fit
-
-    tau = t - t[0]
-    f = lambda tt, a, b, sigma, w_d: damped_cosine(tt, s_inf, a, b, sigma, w_d)
-    a0 = x[0] - s_inf
-    p, _ = curve_fit(f, tau, x, p0=[a0, 0.0, sigma_guess, w_guess], maxfev=20000)
-    a, b, sigma, w_d = p
-    w_n = math.hypot(w_d, sigma)
-    return w_n, sigma / w_n, float(np.sqrt(np.mean((x - f(tau, *p)) ** 2)))
-
-
-def half_cycles(t, rate, start):
-    """(t0, t1, direction) of the motions between the zero crossings of the travel rate after
-    `start`: in each the damper keeps its direction (+1 bump, -1 rebound)."""
-    k = np.nonzero(t >= start)[0][0]
-    ts, r = t[k:], rate[k:]
-    i = np.nonzero(np.sign(r[1:]) != np.sign(r[:-1]))[0]
-    crossings = ts[i] - r[i] * (ts[i + 1] - ts[i]) / (r[i + 1] - r[i])
-    edges = [start] + list(crossings)
-    return [(a, b, 1 if r[np.searchsorted(ts, 0.5 * (a + b))] > 0 else -1)
-            for a, b in zip(edges[:-1], edges[1:])]
-
 
 @pytest.mark.parametrize("name", MODEL_NAMES)
 def test_wheel_hop_frequency_and_damping_from_the_5mm_step(fmus, name):
@@ -286,7 +198,7 @@ def test_wheel_hop_frequency_and_damping_from_the_5mm_step(fmus, name):
     side = sidecar("step_5mm")
     h = side["settings"]["height"]["value"]
     start = side["settings"]["start"]["value"] + side["settings"]["rise"]["value"]
-    p = wheel_hop_prediction(name, h)
+    p = wheel_hop_prediction(lambda **kw: corner(name, **kw), h)
     r = fmu_run(fmus[name], "step_5mm")
     t, s, rate = column(r, "time"), column(r, "travel"), column(r, "travel_rate")
     assert np.min(column(r, "tyre.force.z")) > 0.0, "the tyre left the road"
@@ -294,13 +206,7 @@ def test_wheel_hop_frequency_and_damping_from_the_5mm_step(fmus, name):
     length = column(r, f"{p['spring']}.length")
     assert np.all(length > bump_stop.length) and np.all(length < rebound_stop.length), "a stop was touched"
 
-    fits = {1: [], -1: []}
-    for t0, t1, direction in half_cycles(t, rate, start)[:4]:
-        inside = (t >= t0) & (t <= t1)
-        zeta = p["zeta_bump"] if direction > 0 else p["zeta_rebound"]
-        w_n, z, rms = fit_damped_cosine(t[inside], s[inside], p["travel"], p["w_n"] * math.sqrt(1 - zeta ** 2),
-                                        zeta * p["w_n"])
-        fits[direction].append((w_n, z, rms))
+    fits = half_cycle_fits(t, s, rate, start, p)
     after = t >= start
     whole = fit_damped_cosine(t[after], s[after], p["travel"], p["w_n"], 0.4 * p["w_n"])
 
@@ -325,31 +231,6 @@ def test_wheel_hop_frequency_and_damping_from_the_5mm_step(fmus, name):
 
 # -- the sine sweep ---------------------------------------------------------------------------
 
-def lock_in(t, y, phase, frequency, centres, cycles=6.0):
-    """Complex amplitude of y at the sweep's frequency, per centre frequency: least squares of
-    y ~ c + a sin(phase) + b cos(phase) over `cycles` cycles around the time the sweep passes
-    the centre; returns a + i b (the response to sin(phase) is Im((a + i b) e^(i phase)))."""
-    out = []
-    for f in centres:
-        tc = np.interp(f, frequency, t)
-        inside = np.abs(t - tc) < 0.5 * cycles / f
-        basis = np.column_stack([np.ones(inside.sum()), np.sin(phase[inside]), np.cos(phase[inside])])
-        c = np.linalg.lstsq(basis, y[inside], rcond=None)[0]
-        out.append(complex(c[1], c[2]))
-    return np.array(out)
-
-
-def peak(f, magnitude):
-    """Frequency of the largest value, refined by a parabola through it and its neighbours
-    (in log f)."""
-    i = int(np.argmax(magnitude))
-    if i == 0 or i == len(f) - 1:
-        return float(f[i])
-    x, y = np.log(f[i - 1:i + 2]), magnitude[i - 1:i + 2]
-    a, b, _ = np.polyfit(x, y, 2)
-    return float(np.exp(-b / (2 * a)))
-
-
 @pytest.mark.parametrize("name", MODEL_NAMES)
 def test_sweep_transmissibility_shows_the_wheel_hop_frequency(fmus, name):
     """The road sine sweep (cases/sine_sweep_2mm) through the FMU, chassis fixed. From the
@@ -370,7 +251,7 @@ def test_sweep_transmissibility_shows_the_wheel_hop_frequency(fmus, name):
     side = sidecar("sine_sweep_2mm")
     A = side["settings"]["amplitude"]["value"]
     f0, f1, duration = (side["settings"][k]["value"] for k in ("f0", "f1", "duration"))
-    p = wheel_hop_prediction(name, 0.0)
+    p = wheel_hop_prediction(lambda **kw: corner(name, **kw), 0.0)
     r = fmu_run(fmus[name], "sine_sweep_2mm")
     t, s, fz = column(r, "time"), column(r, "travel"), column(r, "tyre.force.z")
     rate = math.log(f1 / f0) / duration
@@ -452,41 +333,9 @@ def test_a_road_beyond_reach_is_refused_with_the_limit_named(fmus, name, capsys)
 # -- FMU = core -------------------------------------------------------------------------------
 
 def core_run(name, case, stop_time):
-    """`suspension.corner.Corner` driven as fmpy drives the FMU: the inputs of the case
-    interpolated by fmpy's own Input.interpolate at every communication point (k times the
-    output interval), set before the step; the start in equilibrium with the inputs at t = 0.
-    Returns (rows of outputs, the time of a refused input or None)."""
-    from suspension.corner import InputError
-    from suspension_fmu.interface import INPUTS
-
-    r = rows(case)
-    names = list(r.dtype.names[1:])
-    table = np.stack([np.asarray(r[n], dtype=float) for n in names])
-    keys = [INPUTS[n] for n in names]
-    core = corner(name)
-
-    def apply(time, after_event):
-        values, _ = Input.interpolate(time=time, t=r["time"], table=table, after_event=after_event)
-        core.set_inputs(dict(zip(keys, values.tolist())))
-
-    apply(0.0, False)
-    core.set_state(t=0.0, travel=0.0, rate=0.0)
-    core.set_state(travel=core.equilibrium())
-    out = [core.output_values()]
-    interval = sidecar(case)["output_interval"]
-    time, n = 0.0, 0
-    while not (time > stop_time or math.isclose(time, stop_time)):
-        t_next = (n + 1) * interval
-        if t_next > stop_time and not math.isclose(t_next, stop_time):
-            t_next = stop_time
-        try:
-            apply(time, True)
-        except InputError:
-            return np.array(out), time
-        core.advance(core.t + (t_next - time))
-        time, n = t_next, n + 1
-        out.append(core.output_values())
-    return np.array(out), None
+    """`suspension.corner.Corner` driven as fmpy drives the FMU (case_checks.core_run). Returns
+    (rows of outputs, the time of a refused input or None)."""
+    return case_checks.core_run(corner(name), rows(case), stop_time, sidecar(case)["output_interval"])
 
 
 @pytest.mark.parametrize("case", case_names("swing_arm"))

@@ -23,7 +23,7 @@ from fmpy.util import read_csv
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "models" / "swing_arm.toml"
 CASE = ROOT / "cases" / "bump_50mm.csv"
-COMMANDS = ("build", "simulate", "cases", "check")
+COMMANDS = ("build", "simulate", "cases", "check", "report")
 
 
 def cli(*args, cwd=None, timeout=300):

@@ -9,109 +9,22 @@ trajectory. Road: a 50 mm half-cosine bump, given to both as the same piecewise-
 
 import numpy as np
 import pytest
-from scipy.integrate import solve_ivp
 
 from conftest import corner, model
-from suspension.corner import Corner, InputError, TravelError
-from suspension.tables import DEFAULT_SPACING, STEERED_SPACING, Nodes, Tables
-
-H = 1e-3  # communication step, s
-DURATION = 0.35
-BUMP = (0.05, 0.05, 0.08)  # height m, start s, length s
-
-
-def bump(t):
-    height, start, length = BUMP
-    phase = np.clip((t - start) / length, 0.0, 1.0)
-    return height * 0.5 * (1.0 - np.cos(2.0 * np.pi * phase))
-
-
-def road_holds(times):
-    z = bump(times)
-    return z[:-1], np.diff(z) / np.diff(times)
-
-
-def run_corner(c, times, z, dz):
-    """Drive as an FMI master does: set the inputs at t_k, read the outputs, step."""
-    out = []
-    for k in range(len(times) - 1):
-        c.set_input("road_z", z[k])
-        c.set_input("road_dz", dz[k])
-        out.append(c.evaluate())
-        c.advance(times[k + 1])
-    c.set_input("road_dz", 0.0)
-    out.append(c.evaluate())
-    return out
-
-
-def reference_tables(name):
-    """Tables four times finer in travel than the corner's own; the rack (steered corners) held
-    at 0, which is a Chebyshev-Lobatto node of any odd count: three rack nodes do."""
-    mech = corner(name).tables.mech
-    spacing = (STEERED_SPACING if mech.steering else DEFAULT_SPACING) / 4
-    return Tables(mech, Nodes.solve(mech, spacing, rack_count=3))
-
-
-def run_reference(name, times, z, dz):
-    m = model(name)
-    ref = Corner(m, tables=reference_tables(name))
-    y = np.array([0.0, 0.0])
-    states = [y]
-    for k in range(len(times) - 1):
-        ref.set_inputs({"road_z": z[k], "road_dz": dz[k]})
-        hold = ref._hold()
-        t0 = times[k]
-        sol = solve_ivp(lambda t, y: [y[1], ref._rhs(y[0], y[1], t - t0, hold)[0]],
-                        (t0, times[k + 1]), y, method="DOP853", rtol=1e-10, atol=1e-12)
-        assert sol.success
-        y = sol.y[:, -1]
-        states.append(y)
-    return ref, states
-
-
-def exact_joint_forces(name, ref, times, z, dz, states):
-    """Reactions from the exact analysis (no tables) at the reference states."""
-    mech = ref.tables.mech
-    rows = []
-    guess = None
-    for k, (s, sd) in enumerate(states):
-        st = mech.analyse(float(s), guess)
-        guess = st.pose
-        ref.set_state(travel=float(s), rate=float(sd))
-        last = k == len(z)
-        ref.set_input("road_z", bump(times[k]))
-        ref.set_input("road_dz", 0.0 if last else dz[k])
-        _, x = ref.load_vector()
-        x = np.array(x)
-        x[0] = st.eom[1:] @ x[1:] / -st.eom[0]  # s'' from the exact equation of motion
-        lam = st.lam @ x
-        forces = []
-        for joint in ref.model.joints:
-            WF, WM, _, _ = st.joint_maps(joint)
-            forces += list(WF @ lam) + list(WM @ lam)
-        rows.append(forces)
-    return np.array(rows)
-
-
-def joint_rows(out, m):
-    return np.array([[o[f"{j}.{q}.{c}"] for j in m.joints for q in ("force", "moment") for c in "xyz"]
-                     for o in out])
+from suspension.corner import InputError, TravelError
+from suspension.tables import DEFAULT_SPACING
+from suspension_fmu.physics_checks import (bump_times, exact_joint_forces, joint_rows, reference_tables,
+                                           relative_error, road_holds, run_corner, run_reference)
 
 
 @pytest.fixture(scope="module", params=["double_wishbone", "hmmwv_front", "swing_arm"])
 def bump_run(request):
     name = request.param
-    times = np.round(np.arange(0.0, DURATION + H / 2, H), 12)
+    times = bump_times()
     z, dz = road_holds(times)
-    ref, states = run_reference(name, times, z, dz)
-    exact = exact_joint_forces(name, ref, times, z, dz, states)
+    ref, states = run_reference(model(name), reference_tables(corner(name).tables.mech), times, z, dz)
+    exact = exact_joint_forces(ref, times, z, dz, states)
     return name, times, z, dz, states, exact
-
-
-def relative_error(got, exact):
-    peak = np.abs(exact).max(axis=0)
-    floor = 1e-6 * peak.max()
-    return (np.abs(got - exact).max(axis=0) / np.maximum(peak, floor)).max()
 
 
 def test_joint_forces_converge_to_the_reference(bump_run):

@@ -6,6 +6,7 @@
     suspension-fmu simulate dist/swing_arm.fmu cases/bump_50mm.csv --plot
     suspension-fmu cases                                    cases/make_cases.py
     suspension-fmu check dist/*.fmu                         fmpy validate, VDMCheck2, the C host
+    suspension-fmu report                                   every case on every FMU, checked: out/report/index.html
 
 A user's mistake (a missing file, a bad model file, an FMU fmpy cannot read, a case column that
 is not an input, an FMU that fails during a run) ends in one line "error: ..." on stderr and
@@ -571,6 +572,9 @@ def make_parser():
         description="Check FMUs: fmpy's validation, a short fmpy run, VDMCheck2 (tools/vdmcheck.sh, "
         "when java is installed) and a short run in the plain C host tests/host/fmi_host.c. One "
         "line per check; exit status 1 if any check failed."))
+    from . import report  # fmu_src/suspension_fmu/report.py imports this module: registered here
+
+    report.add_parser(commands)
     return parser
 
 

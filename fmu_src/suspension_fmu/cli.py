@@ -572,6 +572,8 @@ def make_parser():
         description="Check FMUs: fmpy's validation, a short fmpy run, VDMCheck2 (tools/vdmcheck.sh, "
         "when java is installed) and a short run in the plain C host tests/host/fmi_host.c. One "
         "line per check; exit status 1 if any check failed."))
+    from study.cli import add_parser as add_study_parser  # fmu_src/study: design studies on Dask
+    add_study_parser(commands)
     from . import report  # fmu_src/suspension_fmu/report.py imports this module: registered here
 
     report.add_parser(commands)

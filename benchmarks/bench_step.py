@@ -107,19 +107,22 @@ def core_figures(corner, case, steps):
     return best(advance), best(evaluate), float(np.mean(internal))
 
 
-def build_empty(folder):
-    script = folder / "empty.py"
-    script.write_text(EMPTY)
+def build_empty(folder, source=EMPTY, outputs=1, name="empty"):
+    """The empty pythonfmu FMU (`source`: its slave script, class `name`, with `outputs` Real
+    variables). Each empty FMU of one process needs its own name: pythonfmu imports the slave
+    module by that name, and a second import would find the first."""
+    script = folder / f"{name}.py"
+    script.write_text(source)
     from pythonfmu import FmuBuilder
     raw = FmuBuilder.build_FMU(script, dest=folder / "raw")
     sys.path.remove(str(folder))  # the builder leaves the script's folder on sys.path
-    sys.modules.pop("empty", None)
-    unpacked = folder / "empty"
+    sys.modules.pop(name, None)
+    unpacked = folder / name
     with zipfile.ZipFile(raw) as z:
         z.extractall(unpacked)
-    native.install_shim(unpacked, "empty", guid=fmpy.read_model_description(str(unpacked)).guid,
-                        real_variables=1)
-    fmu = folder / "empty.fmu"
+    native.install_shim(unpacked, name, guid=fmpy.read_model_description(str(unpacked)).guid,
+                        real_variables=outputs)
+    fmu = folder / f"{name}.fmu"
     shutil.make_archive(str(fmu.with_suffix("")), "zip", unpacked)
     fmu.with_suffix(".zip").rename(fmu)
     return fmu

@@ -95,7 +95,7 @@ def sources_digest(model_path, variant=b""):
     """Hash of everything that makes the FMU: model file, variant, core and adapter code,
     pythonfmu's version and binaries."""
     h = hashlib.sha256()
-    parts = [Path(model_path).read_bytes(), variant]
+    parts = [Path(model_path).read_bytes(), variant]  # the variant names what the build leaves out
     parts += [p.read_bytes() for p in sorted(CORE_DIR.glob("*.py"))]
     parts += [p.read_bytes() for p in sorted((CORE_DIR / "native").glob("*"))]
     parts += [(ADAPTER_DIR / f).read_bytes() for f in ADAPTER_FILES]
@@ -122,14 +122,15 @@ class {name}(SuspensionSlave):
 '''
 
 
-def build_fmu(model_path, dist, progress=print, mirrored=False, nodes=None):
+def build_fmu(model_path, dist, progress=print, mirrored=False, nodes=None, compiled_step=True):
     """Build `dist/<model name>.fmu` from a model file and return its path.
 
     `mirrored` builds the right-hand corner of a left-hand model file as `<name>_right.fmu`
     (the FMU carries the left data and a variant.json that tells the slave to mirror it).
     The slave script is written, never imported: building in a process that runs FMUs is safe.
     `nodes`: the model's kinematic tables (tables.Nodes) if already solved, e.g. cached by the
-    vehicle build; solved here otherwise.
+    vehicle build; solved here otherwise. `compiled_step=False` leaves the compiled step out:
+    the FMU steps in Python (the benchmarks' baseline, and what a win64 host gets).
     """
     model_path = Path(model_path)
     model = load_model(model_path)
@@ -147,6 +148,8 @@ def build_fmu(model_path, dist, progress=print, mirrored=False, nodes=None):
     corner = Corner(model, tables=Tables(mech, nodes))
     variant["ride_height"] = corner.ride_height
     variant["static_deflection"] = corner.static_tyre_load / corner.k_t
+    if not compiled_step:
+        variant["compiled_step"] = False
     variant_text = json.dumps(variant, sort_keys=True)
     digest = sources_digest(model_path, variant_text.encode())
     tag = digest[:10]
@@ -165,7 +168,7 @@ def build_fmu(model_path, dist, progress=print, mirrored=False, nodes=None):
         (resources / "model.json").write_text(model_to_json(model_path, source_file=model_path.name))
         (resources / "variant.json").write_text(variant_text + "\n")
         _copy_package(CORE_DIR, resources / core_name, [p.name for p in CORE_DIR.glob("*.py")])
-        _copy_compiled_step(resources / core_name, progress, model.name)
+        _copy_compiled_step(resources / core_name, progress, model.name, compiled_step)
         _copy_package(ADAPTER_DIR, resources / adapter_name, ADAPTER_FILES)
         (resources / "requirements.txt").write_text(_requirements())
         script = f"{identifier}_{tag}"
@@ -195,14 +198,15 @@ def build_fmu(model_path, dist, progress=print, mirrored=False, nodes=None):
     return target
 
 
-def _copy_compiled_step(core_dir, progress, name):
+def _copy_compiled_step(core_dir, progress, name, compiled=True):
     """The core's compiled step (suspension/kernel.py), compiled for linux64 beside the core's
-    kernel.py, and the layout header it reads. Without a compiler the FMU steps in Python."""
+    kernel.py (unless `compiled` is False: the FMU then steps in Python), and its sources."""
     (core_dir / "native").mkdir()
-    shutil.copy(kernel.HEADER, core_dir / "native" / kernel.HEADER.name)
+    shutil.copy(kernel.HEADER, core_dir / "native" / kernel.HEADER.name)  # kernel.py reads it
     shutil.copy(kernel.SOURCE, core_dir / "native" / kernel.SOURCE.name)  # for people: the code it runs
-    progress(f"{name}: compiling the corner's step")
-    kernel.compile_library(core_dir / kernel.LIBRARY_NAME)
+    if compiled:
+        progress(f"{name}: compiling the corner's step")
+        kernel.compile_library(core_dir / kernel.LIBRARY_NAME)
 
 
 def _copy_package(src, dest, files):

@@ -582,8 +582,10 @@ static void continue_inputs(const Model *m, Hold *H, double step, double *st) {
 
 /* -- outputs (Corner.output_values) ------------------------------------------------------------ */
 
-/* The reaction rows' values and slopes at both ends of travel interval i, contracted with the
- * rack weights at u: [4][NR][NB] (y0, y1, d0, d1), from the work block when it holds (u, i). */
+/* The reaction rows' cubic coefficients on travel interval i at rack u: [4][NR][NB], highest
+ * power first, from the rows' values and slopes at both ends (the Hermite cubic with the
+ * spline's slopes is the spline: suspension.tables.Spline.coefficients), the rack weights
+ * contracted first. Kept in the work block while (u, i) holds. */
 static const double *rows_block(const Model *m, double u, int i) {
     double *work = m->work, *b = work + W_BLOCK + 4 * (size_t)m->nsc;
     if (work[W_ROWS_VALID] != 0.0 && work[W_ROWS_U] == u && work[W_ROWS_I] == (double)i) return b;
@@ -591,7 +593,7 @@ static const double *rows_block(const Model *m, double u, int i) {
     double w[CORNER_MAX_RACK_NODES];
     rack_weights(m, u, w);
     memset(b, 0, 4 * n * sizeof(double));
-    for (int k = 0; k < m->nu; k++) {
+    for (int k = 0; k < m->nu; k++) { /* y0, y1, d0, d1 at u */
         double wk = w[k];
         if (wk == 0.0) continue;
         const double *y0 = m->rows_y + i * node + k * n, *y1 = y0 + node;
@@ -603,29 +605,37 @@ static const double *rows_block(const Model *m, double u, int i) {
             b[3 * n + j] += wk * d1[j];
         }
     }
+    double h = m->h;
+    for (size_t j = 0; j < n; j++) { /* -> (t / h, (secant - d0) / h - t, d0, y0) */
+        double y0 = b[j], y1 = b[n + j], d0 = b[2 * n + j], d1 = b[3 * n + j];
+        double secant = (y1 - y0) / h, tt = (d0 + d1 - 2.0 * secant) / h;
+        b[j] = tt / h;
+        b[n + j] = (secant - d0) / h - tt;
+        b[2 * n + j] = d0;
+        b[3 * n + j] = y0;
+    }
     work[W_ROWS_VALID] = 1.0;
     work[W_ROWS_U] = u;
     work[W_ROWS_I] = (double)i;
     return b;
 }
 
-/* rows(s, u) @ x: the Hermite cubic of each row's terms (suspension.tables.Spline.dot). */
+/* rows(s, u) @ x (suspension.tables.Spline.dot): per power, the coefficients times the basis,
+ * then the cubic in travel. */
 static void reaction_rows(const Model *m, double s, double u, const double *x, double *out) {
     int i = (int)((s - m->s0) / m->h);
     i = i < 0 ? 0 : (i > m->ni - 1 ? m->ni - 1 : i);
-    double t = s - (m->s0 + i * m->h), h = m->h;
+    double t = s - (m->s0 + i * m->h);
     size_t n = (size_t)m->nr * m->nb;
     const double *b = rows_block(m, u, i);
     for (int r = 0; r < m->nr; r++) {
+        const double *c0 = b + (size_t)r * m->nb, *c1 = c0 + n, *c2 = c1 + n, *c3 = c2 + n;
         double c[4] = {0.0, 0.0, 0.0, 0.0};
         for (int k = 0; k < m->nb; k++) {
-            size_t j = (size_t)r * m->nb + k;
-            double y0 = b[j], y1 = b[n + j], d0 = b[2 * n + j], d1 = b[3 * n + j];
-            double secant = (y1 - y0) / h, tt = (d0 + d1 - 2.0 * secant) / h;
-            c[0] += tt / h * x[k];
-            c[1] += ((secant - d0) / h - tt) * x[k];
-            c[2] += d0 * x[k];
-            c[3] += y0 * x[k];
+            c[0] += c0[k] * x[k];
+            c[1] += c1[k] * x[k];
+            c[2] += c2[k] * x[k];
+            c[3] += c3[k] * x[k];
         }
         out[r] = ((c[0] * t + c[1]) * t + c[2]) * t + c[3];
     }

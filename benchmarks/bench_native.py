@@ -1,0 +1,219 @@
+"""The compiled step against the Python step, side by side in one run (issue 10's figures).
+
+    python benchmarks/bench_native.py [--steps N] [--models swing_arm ...]
+
+All figures come from one run on this machine: compare the ratios, not the absolute times.
+For each model and motion (`heave`, `6dof`, `steer`: benchmarks/bench_step.py's), both paths:
+
+- core: one `Corner.advance` of 1 ms and one `output_values` (all outputs);
+- FMU, `fmpy.simulate_fmu` with 1 ms steps recording every output, per step;
+- FMU, the master loop: doStep, then getReal of what a vehicle master reads (the chassis
+  resultant and the wheel state, 30 values), per step;
+- the empty pythonfmu FMU (bench_step.py's) in the same loop, and an empty FMU with as many
+  outputs as the model in simulate_fmu: the floors the issue's goals are ratios to;
+- threads: two corners (core) and two FMU instances, each stepped on its own thread, against
+  one alone (ratio of wall times; 1.0 is perfect parallelism, 2.0 none).
+
+The Python-step FMU is the same build without the compiled step (build_fmu(compiled_step=False)):
+what every FMU was before it.
+"""
+
+import argparse
+import contextlib
+import io
+import pathlib
+import shutil
+import sys
+import tempfile
+import threading
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "fmu_src"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import fmpy  # noqa: E402
+from fmpy.fmi2 import FMU2Slave  # noqa: E402
+
+import bench_step  # noqa: E402
+from suspension import Corner, load_model  # noqa: E402
+from suspension_fmu.build import build_fmu  # noqa: E402
+
+MASTER = ([f"chassis.{q}.{c}" for q in ("force", "moment") for c in "xyz"]
+          + [f"wheel.{q}.{c}" for q in ("pos", "vel", "angvel", "axis") for c in "xyz"]
+          + [f"wheel.rotation.{r}{c}" for r in "xyz" for c in "xyz"]
+          + [f"tyre.contact.{c}" for c in "xyz"])
+US = 1e6
+
+EMPTY_N = '''
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+class {name}(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+{registers}
+
+    def do_step(self, current_time, step_size):
+        return True
+'''
+
+
+def build_empty_outputs(folder, n):
+    """A pythonfmu FMU with n Real outputs and a do_step that does nothing (the project's shim
+    in front, as bench_step.build_empty)."""
+    name = f"empty{n}"
+    lines = [f"        self.y{k} = 0.0\n        self.register_variable(Real('y{k}', causality=Fmi2Causality.output))"
+             for k in range(n)]
+    sub = folder / name
+    sub.mkdir()
+    return bench_step.build_empty(sub, EMPTY_N.format(name=name, registers="\n".join(lines)), n, name)
+
+
+def core_step(model, case, steps, native):
+    corner = Corner(model, native=native)
+    advance, outputs, _ = bench_step.core_figures(corner, case, steps)
+    return advance, outputs
+
+
+def open_slave(fmu, name="bench"):
+    md = fmpy.read_model_description(fmu)
+    folder = fmpy.extract(fmu)
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=folder,
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+    slave.instantiate()
+    slave.setupExperiment(startTime=0.0)
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    refs = {v.name: v.valueReference for v in md.modelVariables}
+    return slave, folder, refs
+
+
+def master_loop(fmu, steps, names):
+    """Per-step cost of doStep + getReal(names) (those the FMU has), best of three."""
+    slave, folder, refs = open_slave(fmu)
+    vrs = [refs[n] for n in names if n in refs] or [0]
+    t = [0.0]
+
+    def run():
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            slave.doStep(t[0], 1e-3)
+            t[0] += 1e-3
+            slave.getReal(vrs)
+        return (time.perf_counter() - t0) / steps
+
+    figure = bench_step.best(run)
+    slave.terminate()
+    slave.freeInstance()
+    shutil.rmtree(folder, ignore_errors=True)
+    return figure
+
+
+def threaded(make_work, steps):
+    """Wall time of two works on two threads over one alone (each work: `steps` steps)."""
+    def alone():
+        work = make_work()
+        t0 = time.perf_counter()
+        work(steps)
+        return time.perf_counter() - t0
+
+    def pair():
+        works = [make_work() for _ in range(2)]
+        threads = [threading.Thread(target=w, args=(steps,)) for w in works]
+        t0 = time.perf_counter()
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+        return time.perf_counter() - t0
+
+    return bench_step.best(pair) / bench_step.best(alone)
+
+
+def core_work(model, native):
+    def make():
+        corner = Corner(model, native=native)
+        corner.set_inputs({"road_z": 0.01, "spin": 30.0, "angvel_z": 0.3})
+
+        def work(steps):
+            for _ in range(steps):
+                corner.advance(corner.t + 1e-3)
+        return work
+    return make
+
+
+def fmu_work(fmu, opened):
+    def make():
+        slave, folder, refs = open_slave(fmu, name=f"thread{len(opened)}")
+        opened.append((slave, folder))
+        vrs = [refs[n] for n in MASTER if n in refs]
+        t = [0.0]
+
+        def work(steps):
+            for _ in range(steps):
+                slave.doStep(t[0], 1e-3)
+                t[0] += 1e-3
+                slave.getReal(vrs)
+        return work
+    return make
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=1000)
+    parser.add_argument("--models", nargs="*", default=["swing_arm", "double_wishbone", "hmmwv_front"])
+    args = parser.parse_args()
+    n = args.steps
+    with tempfile.TemporaryDirectory(prefix="bench_native_") as tmp:
+        tmp = pathlib.Path(tmp)
+        print("building the FMUs (each model with and without the compiled step) ...", flush=True)
+        empty = bench_step.build_empty(tmp)
+        fmus = {}
+        for name in args.models:
+            path = ROOT / "models" / f"{name}.toml"
+            fmus[name, "C"] = build_fmu(path, tmp / "c", progress=lambda *a: None)
+            fmus[name, "py"] = build_fmu(path, tmp / "py", progress=lambda *a: None, compiled_step=False)
+        outputs = {name: sum(1 for v in fmpy.read_model_description(fmus[name, "C"]).modelVariables
+                             if v.causality == "output") for name in args.models}
+        empties = {k: build_empty_outputs(tmp, k) for k in sorted(set(outputs.values()))}
+        e_loop = master_loop(empty, n, ["y"])
+        e_sim = {k: bench_step.simulate_figure(fmu, n)[0] for k, fmu in empties.items()}
+        print(f"\nempty pythonfmu FMU, master loop (doStep + getReal of 1): {e_loop * US:.1f} us/step")
+        for k, v in e_sim.items():
+            print(f"empty pythonfmu FMU with {k} outputs, simulate_fmu: {v * US:.1f} us/step")
+        header = (f"\n{'model':16} {'case':6} {'step':4} {'core adv':>9} {'core out':>9} "
+                  f"{'simulate':>9} {'x empty-N':>9} {'loop 30':>8} {'x empty':>8} {'x realtime':>10}")
+        print(header)
+        print("-" * (len(header) - 1))
+        for name in args.models:
+            model = load_model(ROOT / "models" / f"{name}.toml")
+            cases = ["heave", "6dof"] + (["steer"] if model.steering else [])
+            for case in cases:
+                for step, native in (("py", False), ("C", True)):
+                    advance, out = core_step(model, case, n, native)
+                    with contextlib.redirect_stdout(io.StringIO()):  # fmpy prints "missing input" lines
+                        sim = bench_step.simulate_figure(fmus[name, step], n, case)[0]
+                    loop = master_loop(fmus[name, step], n, MASTER) if case == "heave" else None
+                    loop_text = f"{loop * US:7.1f}u {loop / e_loop:8.2f}" if loop else f"{'':8} {'':8}"
+                    print(f"{name:16} {case:6} {step:4} {advance * US:8.1f}u {out * US:8.1f}u "
+                          f"{sim * US:8.1f}u {sim / e_sim[outputs[name]]:9.2f} {loop_text} "
+                          f"{1e-3 / sim:10.1f}", flush=True)
+        print("\nthreads: wall time of two instances on two threads / one alone (1.0 = parallel, 2.0 = serial)")
+        for name in args.models:
+            model = load_model(ROOT / "models" / f"{name}.toml")
+            figures = []
+            for step, native in (("py", False), ("C", True)):
+                core_ratio = threaded(core_work(model, native), n)
+                opened = []
+                fmu_ratio = threaded(fmu_work(fmus[name, step], opened), n)
+                for slave, folder in opened:
+                    slave.terminate()
+                    slave.freeInstance()
+                    shutil.rmtree(folder, ignore_errors=True)
+                figures.append(f"{step}: core {core_ratio:.2f}, FMU loop {fmu_ratio:.2f}")
+            print(f"{name:16} " + "; ".join(figures), flush=True)
+
+
+if __name__ == "__main__":
+    main()

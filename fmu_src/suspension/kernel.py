@@ -69,6 +69,9 @@ S, W, STATUS = LAYOUT["corner_state"], LAYOUT["corner_work"], LAYOUT["corner_sta
 LAYOUT_TERMS, RACK_TERMS = 28, 7  # corner_step.c's BASE_TERMS, RACK_TERMS
 
 
+_S, _SD, _INPUTS = S["S_S"], S["S_SD"], slice(S["S_ROAD_Z"], S["S_SIZE"])
+
+
 def state_slot(name):
     """The state slot of a corner input (suspension.corner.INPUTS): road_z -> S_ROAD_Z."""
     return S["S_" + name.upper()]
@@ -299,17 +302,18 @@ class Kernel:
         """(status, s, sd, new inputs or None): one step from (s, sd) with `inputs` (the dict of
         suspension.corner.INPUTS in order). Status 0 or a corner_status with `err` set."""
         st = self.state
-        st[S["S_S"]], st[S["S_SD"]] = s, sd
-        st[S["S_ROAD_Z"]:S["S_SIZE"]] = list(inputs.values())
+        st[_S], st[_SD] = s, sd
+        st[_INPUTS] = list(inputs.values())
         code = self.lib.corner_advance(*self._args, step, internal_steps, self._err)
         if code:
             return code, s, sd, None
-        return code, float(st[S["S_S"]]), float(st[S["S_SD"]]), st[S["S_ROAD_Z"]:S["S_SIZE"]].tolist()
+        values = st.tolist()
+        return code, values[_S], values[_SD], values[_INPUTS]
 
     def outputs(self, s, sd, inputs):
         """(status, the outputs in Corner.output_names order as a list, or None)."""
         st = self.state
-        st[S["S_S"]], st[S["S_SD"]] = s, sd
-        st[S["S_ROAD_Z"]:S["S_SIZE"]] = list(inputs.values())
+        st[_S], st[_SD] = s, sd
+        st[_INPUTS] = list(inputs.values())
         code = self.lib.corner_outputs(*self._args, self._out, self._err)
         return code, (None if code else self.out.tolist())

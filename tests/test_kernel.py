@@ -330,3 +330,20 @@ def test_the_fmu_ships_the_compiled_step_and_steps_with_it(fmus):
     unit_of = [units(python)[k] for k in positions]
     for core in (core_c, np.asarray(out_py)[:, 2:][:, positions]):
         assert_agree(core, fmu_rows, list(fmu.outputs), unit_of, floors(python))
+
+
+def test_corners_sharing_tables_keep_their_own_gravity():
+    """Gravity is the model's, not the tables': two corners of one table block and different
+    gravity each step as their Python twin does."""
+    base = model("double_wishbone")
+    shared = corner("double_wishbone", native="required")
+    for g in (base.gravity, 1.62):
+        m = base.replace(gravity=g)
+        python = Corner(m, tables=shared.tables, native=False)
+        native = Corner(m, tables=shared.tables, native="required")
+        assert native._kernel.tables is shared._kernel.tables
+        for c in (python, native):
+            c.set_inputs({"road_z": 0.005})
+            for k in range(50):
+                c.advance((k + 1) * 1e-3)
+        assert abs(python.s - native.s) <= AGREE * (python.s_max - python.s_min)

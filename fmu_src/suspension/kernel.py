@@ -102,7 +102,7 @@ def tables_block(corner):
         "T_NSC": coef.shape[3], "T_NI": coef.shape[1], "T_NU": coef.shape[2],
         "T_STEERED": float(corner.steered), "T_S0": spline.s0, "T_H": spline.h,
         "T_S_MIN": corner.s_min, "T_S_MAX": corner.s_max, "T_U_MIN": corner.u_min,
-        "T_U_MAX": corner.u_max, "T_Z_WC0": corner.z_wc0, "T_GRAVITY": corner.g,
+        "T_U_MAX": corner.u_max, "T_Z_WC0": corner.z_wc0,
         "T_SPIN_SIGN": corner.spin_sign,
         "T_OFF_COEF": put(coef), "T_OFF_RACK": put(weights.nodes), "T_OFF_LAM": put(weights.lam),
         "T_NR": len(tables.row_names), "T_OFF_ROWS_Y": put(tables.rows.y),
@@ -169,6 +169,7 @@ def laws_block(corner):
     header[L["L_MAGIC"]] = DEFINES["CORNER_LAWS_MAGIC"]
     header[L["L_K_TYRE"]], header[L["L_C_TYRE"]] = corner.k_t, corner.c_t
     header[L["L_RADIUS"]], header[L["L_EXTERNAL_TYRE"]] = corner.radius, float(corner.external_tyre)
+    header[L["L_GRAVITY"]] = corner.g
     header[L["L_NS"]], header[L["L_ND"]] = ns, nd
     header[L["L_OFF_SPRINGS"]], header[L["L_OFF_DAMPERS"]] = off_springs, off_dampers
     block = np.concatenate([header, springs.ravel(), dampers.ravel()] + curves)

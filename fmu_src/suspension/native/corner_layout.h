@@ -10,7 +10,7 @@
  *           rack's interpolation nodes and the piecewise-cubic coefficients of the scalars
  *           (suspension.tables.Tables.scalar_spline);
  *   laws    per instance, rewritten when a tunable parameter changes: tyre rates and radius,
- *           spring and damper laws (suspension.forces), with their curves;
+ *           gravity, spring and damper laws (suspension.forces), with their curves;
  *   state   per instance: time, travel, travel rate and the 33 inputs (suspension.corner.INPUTS,
  *           in that order); corner_advance writes it back only when a step succeeds.
  */
@@ -33,7 +33,6 @@ enum corner_tables {
     T_S0, T_H,                    /* travel grid: first node, spacing (m) */
     T_S_MIN, T_S_MAX, T_U_MIN, T_U_MAX, /* reach of the tables (m) */
     T_Z_WC0,                      /* wheel-centre Z at design, chassis axes (m) */
-    T_GRAVITY,                    /* m/s2 */
     T_SPIN_SIGN,                  /* +1 or -1: spin about the bearing axis turned to +Y */
     T_OFF_COEF,                   /* [4][NI][NU][NSC], highest power first */
     T_OFF_RACK,                   /* [NU] rack nodes (m) */
@@ -52,6 +51,8 @@ enum corner_laws {
     L_K_TYRE, L_C_TYRE,           /* N/m, N.s/m */
     L_RADIUS,                     /* m */
     L_EXTERNAL_TYRE,              /* 1: no built-in vertical tyre, the wheel load is an input */
+    L_GRAVITY,                    /* m/s2: the model's, not the tables' (tables may be shared
+                                     by corners of different gravity) */
     L_NS, L_ND,
     L_OFF_SPRINGS, L_OFF_DAMPERS,
     L_HEADER

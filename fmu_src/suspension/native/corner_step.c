@@ -148,7 +148,6 @@ static int load_model(const double *tab, const double *laws, double *work, Model
     m->u_min = tab[T_U_MIN];
     m->u_max = tab[T_U_MAX];
     m->z_wc0 = tab[T_Z_WC0];
-    m->g = tab[T_GRAVITY];
     m->spin_sign = tab[T_SPIN_SIGN];
     m->coef = tab + (int64_t)tab[T_OFF_COEF];
     m->rack = tab + (int64_t)tab[T_OFF_RACK];
@@ -159,6 +158,7 @@ static int load_model(const double *tab, const double *laws, double *work, Model
     m->rows_y = tab + (int64_t)tab[T_OFF_ROWS_Y];
     m->rows_d = tab + (int64_t)tab[T_OFF_ROWS_D];
     m->outboard = tab[T_OUTBOARD];
+    m->g = laws[L_GRAVITY];
     m->k_t = laws[L_K_TYRE];
     m->c_t = laws[L_C_TYRE];
     m->radius = laws[L_RADIUS];

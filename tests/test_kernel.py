@@ -347,3 +347,17 @@ def test_corners_sharing_tables_keep_their_own_gravity():
             for k in range(50):
                 c.advance((k + 1) * 1e-3)
         assert abs(python.s - native.s) <= AGREE * (python.s_max - python.s_min)
+
+
+def test_a_pickled_native_corner_steps_natively():
+    """A corner shipped to another process (pickle) makes its own compiled step there."""
+    import pickle
+    c = corner("hmmwv_front", native="required")
+    c.set_inputs({"road_z": 0.01, "rack_v": 0.02})
+    c.advance(0.01)
+    clone = pickle.loads(pickle.dumps(c))
+    assert clone.native and clone._kernel is not c._kernel
+    for k in range(3, 60):
+        c.advance(k * 5e-3)
+        clone.advance(k * 5e-3)
+    assert clone.output_values() == c.output_values()

@@ -219,7 +219,19 @@ class Corner:
         self.inputs["pos_z"] = self.ride_height
         self.t, self.s, self.sd = 0.0, 0.0, 0.0
         self._cache = self._values = self._held = None
+        self._native_request = native
         self._kernel = self._native_kernel(native)
+
+    def __getstate__(self):
+        """For pickle (design studies ship corners to workers): the compiled step's ctypes
+        handles stay behind and the receiving process makes its own."""
+        state = dict(self.__dict__)
+        state["_kernel"] = None
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._kernel = self._native_kernel(self._native_request)
 
     @property
     def native(self):

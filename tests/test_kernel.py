@@ -21,6 +21,7 @@ from fmpy.util import read_csv
 from conftest import MODELS, corner, model
 from suspension import kernel
 from suspension.corner import INPUTS, Corner, InputError, TravelError
+from suspension_fmu.case_checks import unit_floors
 from suspension_fmu.interface import INPUTS as FMU_INPUTS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -92,18 +93,13 @@ def units(c):
     return _UNITS[key]
 
 
-def floors(c):
-    """The model's own scales of length, speed, acceleration and angle: its travel range, the
-    speed of a fall through it, gravity, and 1 rad (camber and toe are angles of unit
-    vectors). A corner at rest has a travel, a rate, an acceleration and a camber change of
-    round-off, computed from terms of these sizes."""
-    reach = c.s_max - c.s_min
-    return {"m": reach, "m/s": (c.g * reach) ** 0.5, "m/s2": c.g, "rad": 1.0}
+floors = unit_floors  # the model's own scales of length, speed, acceleration and angle
 
 
 def assert_agree(reference, native, names, unit_of, floor):
     """Each column to AGREE of the largest peak among the columns of its unit, or of the
-    model's scale of that unit (`floors`) if larger. Per unit, not per column: a column that is
+    model's scale of that unit (`floors`: the travel range, the speed of a fall through it,
+    gravity, 1 rad) if larger. Per unit, not per column: a column that is
     zero in exact arithmetic (the travel actuator's force in forward dynamics, the travel of a
     corner at rest) has a peak of round-off, and its error is the round-off of the
     kilonewtons (metres) it is computed from."""

@@ -117,19 +117,11 @@ def wheel_hop_frequency(corner, s0, delta=WHEEL_HOP_DELTA):
     the same model and tables at rest: its reduced equation is s'' = a(s) + b(s) F in the
     vertical wheel load F, so the static load is F_s = -a / b, k_w = dF_s/ds and m_eff = 1 / b."""
     from suspension.corner import Corner
+    from suspension_fmu.case_checks import static_wheel_load
 
     ext = Corner(corner.model, tables=corner.tables, external_tyre=True, native=False)  # no steps
-
-    def static_load(s):
-        ext.set_state(travel=s, rate=0.0)
-        ext.set_inputs({"load_fz": 0.0})
-        a = ext.evaluate()["travel_acc"]
-        ext.set_inputs({"load_fz": 1000.0})
-        b = (ext.evaluate()["travel_acc"] - a) / 1000.0
-        return -a / b, b
-
-    f_plus, _ = static_load(s0 + delta)
-    f_minus, _ = static_load(s0 - delta)
-    _, b = static_load(s0)
+    f_plus, _ = static_wheel_load(ext, s0 + delta)
+    f_minus, _ = static_wheel_load(ext, s0 - delta)
+    _, b = static_wheel_load(ext, s0)
     k_w, m_eff = (f_plus - f_minus) / (2.0 * delta), 1.0 / b
     return math.sqrt((corner.k_t + k_w) / m_eff) / (2.0 * math.pi)

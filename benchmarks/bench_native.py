@@ -131,6 +131,36 @@ def threaded(make_work, steps):
     return bench_step.best(pair) / bench_step.best(alone)
 
 
+def kernel_work(model):
+    """One ctypes call of the compiled step doing 100 x `steps` internal steps of 1 ms (100 s
+    of heave for 1000 steps, some 0.2 s of work: thread start-up is noise against it): the
+    kernel's own parallelism, without Python between the steps."""
+    def make():
+        corner = Corner(model, native="required")
+        corner.set_inputs({"road_z": 0.01, "spin": 30.0, "angvel_z": 0.3})
+        kernel = corner._kernel
+
+        def work(steps):
+            code, *_ = kernel.advance(corner.s, corner.sd, corner.inputs, steps * 0.1, steps * 100)
+            assert code == 0
+        return work
+    return make
+
+
+def kernel_cost(model):
+    """Seconds per 1 ms internal step of the compiled step, no Python between the steps."""
+    corner = Corner(model, native="required")
+    corner.set_inputs({"road_z": 0.01, "spin": 30.0, "angvel_z": 0.3})
+    kernel = corner._kernel
+
+    def run():
+        t0 = time.perf_counter()
+        code, *_ = kernel.advance(corner.s, corner.sd, corner.inputs, 50.0, 50000)
+        assert code == 0
+        return (time.perf_counter() - t0) / 50000
+    return bench_step.best(run)
+
+
 def core_work(model, native):
     def make():
         corner = Corner(model, native=native)
@@ -199,7 +229,12 @@ def main():
                     print(f"{name:16} {case:6} {step:4} {advance * US:8.1f}u {out * US:8.1f}u "
                           f"{sim * US:8.1f}u {sim / e_sim[outputs[name]]:9.2f} {loop_text} "
                           f"{1e-3 / sim:10.1f}", flush=True)
-        print("\nthreads: wall time of two instances on two threads / one alone (1.0 = parallel, 2.0 = serial)")
+        print("\nthe compiled step alone: 50 s of 1 ms internal steps in one call (chassis yawing at 0.3 rad/s, "
+              "wheel spinning at 30 rad/s), best of three")
+        for name in args.models:
+            print(f"{name:16} {kernel_cost(load_model(ROOT / 'models' / f'{name}.toml')) * US:.2f} us per internal step")
+        print("\nthreads: wall time of two instances on two threads / one alone (1.0 = parallel, 2.0 = serial);"
+              "\n  'kernel': the compiled step alone, 100 s of 1 ms steps in one call (no Python between steps)")
         for name in args.models:
             model = load_model(ROOT / "models" / f"{name}.toml")
             figures = []
@@ -212,6 +247,7 @@ def main():
                     slave.freeInstance()
                     shutil.rmtree(folder, ignore_errors=True)
                 figures.append(f"{step}: core {core_ratio:.2f}, FMU loop {fmu_ratio:.2f}")
+            figures.append(f"kernel {threaded(kernel_work(model), n):.2f}")
             print(f"{name:16} " + "; ".join(figures), flush=True)
 
 

@@ -357,3 +357,29 @@ def test_a_pickled_native_corner_steps_natively():
         c.advance(k * 5e-3)
         clone.advance(k * 5e-3)
     assert clone.output_values() == c.output_values()
+
+
+def test_a_library_that_does_not_load_falls_back_to_python(tmp_path):
+    """An FMU's library built on a newer system than its host fails to load: the corner steps
+    in Python (native=True), or says why (native="required"). In a child process: the library
+    is loaded once per process."""
+    import subprocess
+    import sys
+    bad = tmp_path / "not_a_library.so"
+    bad.write_bytes(b"not an ELF file")
+    code = (
+        "import sys; sys.path.insert(0, sys.argv[1])\n"
+        "from suspension import Corner, load_model\n"
+        "m = load_model(sys.argv[2])\n"
+        "c = Corner(m)\n"
+        "c.set_input('road_z', 0.01); c.advance(0.01)\n"
+        "assert not c.native and c.s > 0.0\n"
+        "try:\n"
+        "    Corner(m, tables=c.tables, native='required')\n"
+        "except RuntimeError as exc:\n"
+        "    print(exc)\n")
+    env = dict(__import__("os").environ, SUSPENSION_KERNEL=str(bad))
+    result = subprocess.run([sys.executable, "-c", code, str(ROOT / "fmu_src"), str(MODELS / "swing_arm.toml")],
+                            capture_output=True, text=True, env=env, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert "not_a_library.so" in result.stdout and "is not available" in result.stdout

@@ -246,8 +246,9 @@ class Corner:
         if library is None:
             if native == "required":
                 raise RuntimeError("the corner's compiled step (suspension/native/corner_step.c) "
-                                   "is not available: no library beside suspension/kernel.py, "
-                                   "no $SUSPENSION_KERNEL and no C compiler to build one")
+                                   "is not available: " + (kernel.load_error or
+                                   "no library beside suspension/kernel.py, no $SUSPENSION_KERNEL "
+                                   "and no C compiler to build one"))
             return None
         names = [name for name in kernel.S if name not in ("S_T", "S_S", "S_SD", "S_SIZE")]
         if names != ["S_" + name.upper() for name in INPUTS]:

@@ -235,15 +235,25 @@ def library_path():
     return cached
 
 
+load_error = None  # why the library could not be loaded, if it could not
+
+
 def load():
-    """The ctypes library, or None when there is none for this platform (Python steps then)."""
-    global _library
+    """The ctypes library, or None when there is none for this platform, or it does not load
+    here (an FMU built on a newer system than its host: `load_error` says why); Python steps
+    then."""
+    global _library, load_error
     if _library is None:
         path = library_path()
         if path is None:
             _library = False
         else:
-            lib = ctypes.CDLL(str(path))
+            try:
+                lib = ctypes.CDLL(str(path))
+            except OSError as exc:
+                load_error = f"{path}: {exc}"
+                _library = False
+                return None
             pointer = ctypes.POINTER(ctypes.c_double)
             lib.corner_advance.argtypes = [pointer, pointer, pointer, pointer, ctypes.c_double,
                                            ctypes.c_int, pointer]

@@ -141,7 +141,7 @@ def kernel_work(model):
         kernel = corner._kernel
 
         def work(steps):
-            code, *_ = kernel.advance(corner.s, corner.sd, corner.inputs, steps * 0.1, steps * 100)
+            code, *_ = kernel.advance(corner.s, corner.sd, list(corner.inputs.values()), steps * 0.1, steps * 100)
             assert code == 0
         return work
     return make
@@ -155,7 +155,7 @@ def kernel_cost(model):
 
     def run():
         t0 = time.perf_counter()
-        code, *_ = kernel.advance(corner.s, corner.sd, corner.inputs, 50.0, 50000)
+        code, *_ = kernel.advance(corner.s, corner.sd, list(corner.inputs.values()), 50.0, 50000)
         assert code == 0
         return (time.perf_counter() - t0) / 50000
     return bench_step.best(run)

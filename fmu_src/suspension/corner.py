@@ -639,10 +639,11 @@ class Corner:
 
     def _advance_native(self, t_end, step, n):
         """`advance` by the compiled kernel: the same integration, the same faults."""
-        code, s, sd, inputs = self._kernel.advance(self.s, self.sd, self.inputs, step, n)
+        held = list(self.inputs.values())
+        code, s, sd, inputs = self._kernel.advance(self.s, self.sd, held, step, n)
         if code:
             self._raise_native(code)
-        if inputs != list(self.inputs.values()):
+        if inputs != held:
             self.inputs = dict(zip(INPUTS, inputs))
         self.s, self.sd, self.t = s, sd, t_end
         self._last_end = None
@@ -729,7 +730,7 @@ class Corner:
         if self._values is not None:
             return self._values
         if self._kernel is not None:
-            code, values = self._kernel.outputs(self.s, self.sd, self.inputs)
+            code, values = self._kernel.outputs(self.s, self.sd, list(self.inputs.values()))
             if code:
                 self._raise_native(code)
             self._values = values

@@ -59,8 +59,9 @@ def read_defines(text):
     return {k: float(v) for k, v in re.findall(r"#define\s+(\w+)\s+([-+0-9.eE]+)", text)}
 
 
-LAYOUT = read_enums(HEADER.read_text())
-DEFINES = read_defines(HEADER.read_text())
+_HEADER_TEXT = HEADER.read_text()
+LAYOUT = read_enums(_HEADER_TEXT)
+DEFINES = read_defines(_HEADER_TEXT)
 T, L = LAYOUT["corner_tables"], LAYOUT["corner_laws"]
 SP, DP, CV = LAYOUT["spring_record"], LAYOUT["damper_record"], LAYOUT["curve_record"]
 S, W, STATUS = LAYOUT["corner_state"], LAYOUT["corner_work"], LAYOUT["corner_status"]
@@ -70,11 +71,6 @@ LAYOUT_TERMS, RACK_TERMS = 28, 7  # corner_step.c's BASE_TERMS, RACK_TERMS
 
 
 _S, _SD, _INPUTS = S["S_S"], S["S_SD"], slice(S["S_ROAD_Z"], S["S_SIZE"])
-
-
-def state_slot(name):
-    """The state slot of a corner input (suspension.corner.INPUTS): road_z -> S_ROAD_Z."""
-    return S["S_" + name.upper()]
 
 
 # -- the blocks ---------------------------------------------------------------------------------
@@ -298,7 +294,6 @@ class Kernel:
         if code:
             raise RuntimeError(f"the corner's compiled step refuses its data (check {self.err[0]:g}, "
                                f"status {code}): {HEADER.name} and kernel.py disagree")
-        self._input_slots = None
 
     def update_laws(self, corner):
         """Rewrite the laws block after a tunable parameter change (same size: same laws)."""
@@ -309,22 +304,24 @@ class Kernel:
         else:
             self.laws[:] = laws
 
-    def advance(self, s, sd, inputs, step, internal_steps):
-        """(status, s, sd, new inputs or None): one step from (s, sd) with `inputs` (the dict of
-        suspension.corner.INPUTS in order). Status 0 or a corner_status with `err` set."""
+    def _put(self, s, sd, inputs):
         st = self.state
         st[_S], st[_SD] = s, sd
-        st[_INPUTS] = list(inputs.values())
+        st[_INPUTS] = inputs
+
+    def advance(self, s, sd, inputs, step, internal_steps):
+        """(status, s, sd, new inputs or None): one step from (s, sd) with `inputs` (the values
+        of suspension.corner.INPUTS, a list in that order). Status 0 or a corner_status with
+        `err` set."""
+        self._put(s, sd, inputs)
         code = self.lib.corner_advance(*self._args, step, internal_steps, self._err)
         if code:
             return code, s, sd, None
-        values = st.tolist()
+        values = self.state.tolist()
         return code, values[_S], values[_SD], values[_INPUTS]
 
     def outputs(self, s, sd, inputs):
         """(status, the outputs in Corner.output_names order as a list, or None)."""
-        st = self.state
-        st[_S], st[_SD] = s, sd
-        st[_INPUTS] = list(inputs.values())
+        self._put(s, sd, inputs)
         code = self.lib.corner_outputs(*self._args, self._out, self._err)
         return code, (None if code else self.out.tolist())

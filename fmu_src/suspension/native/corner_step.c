@@ -641,13 +641,21 @@ static void reaction_rows(const Model *m, double s, double u, const double *x, d
     }
 }
 
+/* What both entry points start with: the model from its blocks, the hold of the inputs. */
+static int begin(const double *tables, const double *laws, double *work, const double *state,
+                 Model *m, Hold *H, double *err) {
+    int e = load_model(tables, laws, work, m, err);
+    if (e) return e;
+    hold_init(m, state, H);
+    return CORNER_OK;
+}
+
 CORNER_API int corner_outputs(const double *tables, const double *laws, const double *state,
                               double *work, double *out, double *err) {
     Model m;
-    int e = load_model(tables, laws, work, &m, err);
-    if (e) return e;
     Hold H;
-    hold_init(&m, state, &H);
+    int e = begin(tables, laws, work, state, &m, &H, err);
+    if (e) return e;
     Fault fault = {0, 0.0, 0.0};
     Terms T;
     double s = state[S_S], sd = state[S_SD];
@@ -718,10 +726,9 @@ CORNER_API int corner_check_layout(const double *tables, const double *laws, dou
 CORNER_API int corner_advance(const double *tables, const double *laws, double *state,
                               double *work, double step, int internal_steps, double *err) {
     Model m;
-    int e = load_model(tables, laws, work, &m, err);
-    if (e) return e;
     Hold H;
-    hold_init(&m, state, &H);
+    int e = begin(tables, laws, work, state, &m, &H, err);
+    if (e) return e;
     Fault fault = {0, 0.0, 0.0};
     double s = state[S_S], sd = state[S_SD], h = step / internal_steps;
     Point point;

@@ -150,6 +150,7 @@ def laws_block(corner):
         r = springs[j]
         r[SP["SP_FREE_LENGTH"]], r[SP["SP_RATE"]] = law.free_length, law.k
         r[SP["SP_CURVE"]] = -1.0 if law.curve is None else add(law.curve)
+        r[SP["SP_SCALE"]] = 1.0  # law.curve is scaled already
         if law.bump is not None:
             r[SP["SP_HAS_BUMP"]], r[SP["SP_BUMP_LENGTH"]], r[SP["SP_BUMP_RATE"]] = 1.0, law.bump.length, law.bump.stiffness
         if law.rebound is not None:

@@ -75,7 +75,7 @@ from pathlib import Path
 NATIVE_DIR = Path(__file__).with_name("native")
 """Folder of the shim's C sources (shipped as package data)."""
 
-SHIM_SOURCES = ("fmi2_shim.c", "fmi2_calls.c")
+SHIM_SOURCES = ("fmi2_shim.c", "fmi2_common.c", "fmi2_calls.c")
 SHIM_HEADERS = ("fmi2_abi.h", "shim.h")
 ENV_FILE_NAME = "python_env.txt"
 INTERFACE_FILE_NAME = "fmu_interface.txt"

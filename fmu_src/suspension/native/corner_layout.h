@@ -64,6 +64,8 @@ enum spring_record {
     SP_CURVE,                     /* force against deflection = free length - length */
     SP_HAS_BUMP, SP_BUMP_LENGTH, SP_BUMP_RATE,
     SP_HAS_REBOUND, SP_REBOUND_LENGTH, SP_REBOUND_RATE,
+    SP_SCALE,                     /* factor on the curve's force (stops excluded): 1 when the
+                                     curve is already scaled; the native FMU's table_scale */
     SP_SIZE
 };
 
@@ -111,7 +113,8 @@ enum corner_status {
     CORNER_BEYOND_TRAVEL = 1, /* err[0] travel (m), err[1] time into the step (s) */
     CORNER_DIVERGED = 2,      /* err[0] the non-finite travel, err[1] time into the step */
     CORNER_BEYOND_RACK = 3,   /* err[0] rack (m), err[1] time into the step */
-    CORNER_BAD_LAYOUT = 4     /* err[0] which check failed */
+    CORNER_BAD_LAYOUT = 4,    /* err[0] which check failed */
+    CORNER_NO_EQUILIBRIUM = 5 /* err[0] road height, err[1] chassis origin's world Z (m) */
 };
 
 #define CORNER_MAX_SCALARS 512
@@ -123,5 +126,12 @@ int corner_advance(const double *tables, const double *laws, double *state, doub
 int corner_outputs(const double *tables, const double *laws, const double *state, double *work,
                    double *out, double *err);
 int corner_check_layout(const double *tables, const double *laws, double *err);
+/* Initialization (Corner.equilibrium, Corner._static_tyre_load, the road's reach): */
+int corner_equilibrium(const double *tables, const double *laws, const double *state,
+                       double *work, double *travel, double *err);
+int corner_static_load(const double *tables, const double *laws, double *work, double *load,
+                       double *err);
+int corner_wheel_centre(const double *tables, const double *laws, double *work, double travel,
+                        double rack, double *xy, double *err);
 
 #endif

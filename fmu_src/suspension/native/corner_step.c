@@ -41,6 +41,7 @@ typedef struct {
     double R0[3][3], n0[3], w0[3], al[3], v0[3], a0[3], p0[3], vw[3], aw[3], f0[3];
     double fx, fy, Fe0[3], Me0[3];
     int external, rotating;
+    int at_rest; /* a relative equilibrium: no tyre damping (Hold.at_rest) */
 } Hold;
 
 typedef struct {
@@ -268,8 +269,9 @@ static double curve(const double *cv, double v) {
 static double spring_force(const Model *m, int j, double length, int *bump, int *rebound) {
     const double *sp = m->laws + (int64_t)m->laws[L_OFF_SPRINGS] + j * SP_SIZE;
     double deflection = sp[SP_FREE_LENGTH] - length;
-    double force = sp[SP_CURVE] < 0.0 ? sp[SP_RATE] * deflection
-                                        : curve(m->laws + (int64_t)sp[SP_CURVE], deflection);
+    double force = sp[SP_CURVE] < 0.0
+                       ? sp[SP_RATE] * deflection
+                       : sp[SP_SCALE] * curve(m->laws + (int64_t)sp[SP_CURVE], deflection);
     *bump = sp[SP_HAS_BUMP] != 0.0 && length < sp[SP_BUMP_LENGTH];
     *rebound = sp[SP_HAS_REBOUND] != 0.0 && length > sp[SP_REBOUND_LENGTH];
     if (*bump) force += sp[SP_BUMP_RATE] * (sp[SP_BUMP_LENGTH] - length);
@@ -323,6 +325,7 @@ static void hold_init(const Model *m, const double *st, Hold *H) {
     H->rotating = H->w0[0] != 0.0 || H->w0[1] != 0.0 || H->w0[2] != 0.0 || H->al[0] != 0.0
                   || H->al[1] != 0.0 || H->al[2] != 0.0;
     for (int c = 0; c < 3; c++) H->f0[c] = H->a0[c] + m->g * H->n0[c];
+    H->at_rest = 0;
 }
 
 /* Rotation of the chassis over tau and its angular velocity then (Hold.delta). */
@@ -394,7 +397,7 @@ static int terms(const Model *m, double s, double sd, double tau, const Hold *H,
     cross(w, wc, v_rel);
     for (int c = 0; c < 3; c++) v_rel[c] += wc_rate[c];
     if (penetration > 0.0 && !m->external) {
-        double rate = H->dzr - (vz + dot(n, v_rel));
+        double rate = H->at_rest ? 0.0 : H->dzr - (vz + dot(n, v_rel));
         fz = m->k_t * penetration + m->c_t * rate;
         if (fz > 0.0) regime = 1; else fz = 0.0;
     }
@@ -743,4 +746,120 @@ failed:
     err[0] = fault.value;
     err[1] = fault.tau;
     return e;
+}
+
+/* -- initialization ------------------------------------------------------------------------------ */
+
+/* Brent's root of f(s) = s'' at rest (sd = 0, tau = 0, no tyre damping) between the ends of the
+ * travel: suspension.numerics.brentq with xtol = rtol = 1e-14, step for step (Corner.equilibrium). */
+static int at_rest_acc(const Model *m, const Hold *H, double s, double *acc, Fault *fault) {
+    Point p;
+    int e = rhs(m, s, 0.0, 0.0, H, &p, fault);
+    if (e) return e;
+    if (isnan(p.acc)) {
+        fault->code = CORNER_DIVERGED;
+        fault->value = p.acc;
+        return CORNER_DIVERGED;
+    }
+    *acc = p.acc;
+    return CORNER_OK;
+}
+
+static int negative(double v) { return signbit(v) != 0; }
+
+CORNER_API int corner_equilibrium(const double *tables, const double *laws, const double *state,
+                                  double *work, double *travel, double *err) {
+    Model m;
+    Hold H;
+    int e = begin(tables, laws, work, state, &m, &H, err);
+    if (e) return e;
+    H.at_rest = 1;
+    Fault fault = {0, 0.0, 0.0};
+    const double xtol = 1e-14, rtol = 1e-14;
+    double lo = m.s_min, hi = m.s_max, flo, fhi;
+    if ((e = at_rest_acc(&m, &H, lo, &flo, &fault)) || (e = at_rest_acc(&m, &H, hi, &fhi, &fault)))
+        goto failed;
+    if (flo * fhi > 0.0) {
+        err[0] = H.zr;
+        err[1] = H.p0[2];
+        return CORNER_NO_EQUILIBRIUM;
+    }
+    double xpre = lo, xcur = hi, fpre = flo, fcur = fhi;
+    if (fpre == 0.0) { *travel = xpre; return CORNER_OK; }
+    if (fcur == 0.0) { *travel = xcur; return CORNER_OK; }
+    double xblk = 0.0, fblk = 0.0, spre = 0.0, scur = 0.0;
+    for (int it = 0; it < 100; it++) {
+        if (fpre != 0.0 && fcur != 0.0 && negative(fpre) != negative(fcur)) {
+            xblk = xpre; fblk = fpre;
+            spre = scur = xcur - xpre;
+        }
+        if (fabs(fblk) < fabs(fcur)) {
+            double x = xcur, f = fcur; /* (pre, cur, blk) := (cur, blk, cur) */
+            xpre = x; xcur = xblk; xblk = x;
+            fpre = f; fcur = fblk; fblk = f;
+        }
+        double delta = (xtol + rtol * fabs(xcur)) / 2.0, sbis = (xblk - xcur) / 2.0;
+        if (fcur == 0.0 || fabs(sbis) < delta) { *travel = xcur; return CORNER_OK; }
+        if (fabs(spre) > delta && fabs(fcur) < fabs(fpre)) {
+            double stry;
+            if (xpre == xblk) {
+                stry = -fcur * (xcur - xpre) / (fcur - fpre);
+            } else {
+                double dpre = (fpre - fcur) / (xpre - xcur), dblk = (fblk - fcur) / (xblk - xcur);
+                stry = -fcur * (fblk * dblk - fpre * dpre) / (dblk * dpre * (fblk - fpre));
+            }
+            double bound = 3.0 * fabs(sbis) - delta;
+            if (2.0 * fabs(stry) < (fabs(spre) < bound ? fabs(spre) : bound)) {
+                spre = scur; scur = stry;
+            } else {
+                spre = scur = sbis;
+            }
+        } else {
+            spre = scur = sbis;
+        }
+        xpre = xcur; fpre = fcur;
+        xcur += fabs(scur) > delta ? scur : (sbis > 0.0 ? delta : -delta);
+        if ((e = at_rest_acc(&m, &H, xcur, &fcur, &fault))) goto failed;
+    }
+    err[0] = xcur;
+    err[1] = 0.0;
+    return CORNER_DIVERGED;
+failed:
+    err[0] = fault.value;
+    err[1] = fault.tau;
+    return e;
+}
+
+/* Tyre load (N) in static equilibrium at design travel, chassis at rest and level, far above
+ * the road (Corner._static_tyre_load): -s''(0) without the tyre over the tyre force's coefficient. */
+CORNER_API int corner_static_load(const double *tables, const double *laws, double *work,
+                                  double *load, double *err) {
+    double state[S_SIZE] = {0.0};
+    state[S_POS_Z] = 1e3;
+    Model m;
+    Hold H;
+    int e = begin(tables, laws, work, state, &m, &H, err);
+    if (e) return e;
+    Fault fault = {0, 0.0, 0.0};
+    Terms T;
+    if ((e = terms(&m, 0.0, 0.0, 0.0, &H, &T, &fault))) {
+        err[0] = fault.value;
+        err[1] = fault.tau;
+        return e;
+    }
+    *load = -T.acc / T.sc[22 + 2]; /* x[22 + 2]: W.fz, the Z force on the wheel */
+    return CORNER_OK;
+}
+
+/* The wheel centre's chassis X and Y at (travel, rack): the road's reach on a tilted chassis. */
+CORNER_API int corner_wheel_centre(const double *tables, const double *laws, double *work,
+                                   double travel, double rack, double *xy, double *err) {
+    Model m;
+    int e = load_model(tables, laws, work, &m, err);
+    if (e) return e;
+    double sc[CORNER_MAX_SCALARS];
+    scalars(&m, travel, rack, sc);
+    xy[0] = sc[m.iwc];
+    xy[1] = sc[m.iwc + 1];
+    return CORNER_OK;
 }

@@ -597,30 +597,6 @@ static fmi2Status parse_header(ShimInstance *s, const fmi2Byte *bytes, size_t si
     return fmi2OK;
 }
 
-/* The protocol with the Python slave: its _fmu_state_from_bytes never raises and returns a
-   dict; for invalid content the dict has "error": <text>. 1 (and why) if it refused. */
-static int slave_refused(PyObj *state, char *why, size_t n)
-{
-    int refused = 0;
-    int gil = py.GILStateEnsure();
-    int is_dict = py.ObjectIsInstance(state, py.DictType);
-    if (is_dict != 1) {
-        if (is_dict < 0) py.ErrClear();
-        snprintf(why, n, "the slave's _fmu_state_from_bytes returned no dict");
-        refused = 1;
-    } else {
-        PyObj *error = py.DictGetItemString(state, "error"); /* borrowed, no exception set */
-        if (error) {
-            const char *text = py.UnicodeAsUTF8(error);
-            if (!text) py.ErrClear();
-            snprintf(why, n, "%s", text ? text : "the state is invalid ('error' is not a str)");
-            refused = 1;
-        }
-    }
-    py.GILStateRelease(gil);
-    return refused;
-}
-
 EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[],
                                           size_t size, fmi2FMUstate *FMUstate)
 {
@@ -643,7 +619,7 @@ EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serial
         return succeeded(st) ? refuse(s, "%s: pythonfmu returned no state", fn) : st;
     }
     char why[MSG_MAX];
-    if (slave_refused(fresh, why, sizeof why)) {
+    if (real.StateRefused && real.StateRefused(fresh, why, sizeof why)) {
         free_real_state(s, fresh);
         return refuse(s, "%s: %s", fn, why);
     }

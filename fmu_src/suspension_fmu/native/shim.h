@@ -1,11 +1,15 @@
 /*
- * shim.h: what the two halves of the shim share (internal: nothing here is exported).
+ * shim.h: what the parts of an FMU binary share (internal: nothing here is exported).
  *
- *   fmi2_shim.c   the process side: finding the FMU's files, loading libpython and pythonfmu's
- *                 binary, the logger given to pythonfmu, the registry of live instances,
- *                 fmi2Instantiate;
+ *   fmi2_common.c the registry of live instances, the logger given to the model side,
+ *                 fmi2Instantiate's checks, helpers;
  *   fmi2_calls.c  the instance side: the FMI 2.0 co-simulation state table, the argument
- *                 checks, the FMU states and their serialization, every other FMI call.
+ *                 checks, the FMU states and their serialization, every other FMI call, each
+ *                 forwarded to the model side through `real`;
+ * and one model side with fmi2Instantiate:
+ *   fmi2_shim.c   the Python FMU: loading libpython and pythonfmu's binary (`real` is its
+ *                 exported functions);
+ *   corner_fmu.c  the native FMU: the compiled corner (`real` is its own functions).
  */
 #ifndef SUSPENSION_FMU_SHIM_H
 #define SUSPENSION_FMU_SHIM_H
@@ -77,6 +81,10 @@ typedef struct {
     fmi2GetIntegerStatusTYPE *GetIntegerStatus;
     fmi2GetBooleanStatusTYPE *GetBooleanStatus;
     fmi2GetStringStatusTYPE *GetStringStatus;
+    /* A deserialized state the model side refuses after all (1, and why): the Python slave
+       answers refusals inside the state object it returns. NULL: every state it returns is
+       good (it refuses with fmi2Error itself). */
+    int (*StateRefused)(fmi2FMUstate state, char *why, size_t n);
 } RealApi;
 extern RealApi real;
 
@@ -131,8 +139,45 @@ struct ShimInstance {
     char *broken_reason;           /* Broken: why (malloc'ed), else NULL */
 };
 
-/* fmi2_shim.c */
+/* What the build recorded about the FMU's interface (resources/fmu_interface.txt). */
+#define INTERFACE_FILE_NAME "fmu_interface.txt"
+typedef struct {
+    char guid[GUID_MAX];
+    size_t real_variables;
+} Interface;
+
+/* fmi2_common.c */
 ShimInstance *shim_of(fmi2Component c); /* c if it is a live instance of this shim, else NULL */
+void register_instance(ShimInstance *s);
+/* A new instance in Instantiated, its model-side callbacks (to_real) pointing to the shim's
+   logger; not registered yet. NULL if out of memory. */
+ShimInstance *new_instance(fmi2String instanceName, const fmi2CallbackFunctions *functions,
+                           int loggingOn, const Interface *I);
+/* A Broken instance (registered): every call but fmi2FreeInstance answers fmi2Error with
+   `reason`. NULL only if out of memory. */
+ShimInstance *broken_instance(fmi2String instanceName, const fmi2CallbackFunctions *functions,
+                              int loggingOn, const char *reason);
+int check_instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                      fmi2String fmuResourceLocation, const char *resources, Interface *I,
+                      char *err, size_t errn);
+int read_interface(const char *resources, Interface *I, const char *resource_uri, char *err,
+                   size_t errn);
+/* The FMU's resources folder: fmuResourceLocation's, else <this library>/../../resources, the
+   one holding `marker` ("/name"). -1 (out empty) if neither has it. */
+int find_resources(const char *resource_uri, const char *marker, char *out, size_t n);
+void shim_logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status status,
+                 fmi2String category, fmi2String message, ...);
+void *shim_calloc(size_t n, size_t size);
+void shim_free(void *p);
+const char *default_category(fmi2Status status);
+int category_enabled(const ShimInstance *s, const char *category);
+void host_log(const fmi2CallbackFunctions *cb, fmi2String name, fmi2Status status,
+              const char *fmt, ...) __attribute__((format(printf, 4, 5)));
+int copy_str(char *dst, size_t n, const char *src);
+int join(char *dst, size_t n, const char *a, const char *b); /* dst := a + b; -1 if too long */
+int uri_to_path(const char *uri, char *out, size_t n);
+void dirname_inplace(char *path);
+int readable(const char *path);
 void unregister_instance(ShimInstance *s);
 void free_categories(ShimInstance *s);
 void free_shim(ShimInstance *s);

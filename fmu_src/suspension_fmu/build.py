@@ -122,8 +122,12 @@ class {name}(SuspensionSlave):
 '''
 
 
-def build_fmu(model_path, dist, progress=print, mirrored=False, nodes=None, compiled_step=True):
+def build_fmu(model_path, dist, progress=print, mirrored=False, nodes=None, compiled_step=True,
+              runtime="python"):
     """Build `dist/<model name>.fmu` from a model file and return its path.
+
+    `runtime="native"` builds the Python-free variant instead, `dist/native/<name>.fmu`
+    (suspension_fmu.native_fmu: hardpoints and masses fixed, no Python where it runs).
 
     `mirrored` builds the right-hand corner of a left-hand model file as `<name>_right.fmu`
     (the FMU carries the left data and a variant.json that tells the slave to mirror it).
@@ -132,6 +136,11 @@ def build_fmu(model_path, dist, progress=print, mirrored=False, nodes=None, comp
     vehicle build; solved here otherwise. `compiled_step=False` leaves the compiled step out:
     the FMU steps in Python (the benchmarks' baseline, and what a win64 host gets).
     """
+    if runtime == "native":
+        from . import native_fmu
+        return native_fmu.build(model_path, dist, progress=progress, mirrored=mirrored, nodes=nodes)
+    if runtime != "python":
+        raise ValueError(f"runtime {runtime!r}: 'python' (the default) or 'native'")
     model_path = Path(model_path)
     model = load_model(model_path)
     variant = {}

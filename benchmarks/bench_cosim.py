@@ -1,0 +1,346 @@
+"""The corners against a floor of C FMUs, side by side in one run (issue 10's speed goals).
+
+    python benchmarks/bench_cosim.py [--steps N] [--seconds S] [--reference-src DIR]
+
+All figures come from one run on this machine: compare the ratios, not the absolute times.
+The floor is the Modelica Reference FMUs (VanDerPol, Feedthrough), compiled here by
+benchmarks/reference_fmus.py from a source folder given with --reference-src or
+REFERENCE_FMUS_SRC; without one the corners' figures are printed and the floor is skipped.
+
+- Master loop: fmpy's FMU2Slave, per 1 ms step doStep then getReal of what a vehicle master
+  reads (the corner's chassis resultant and wheel state, 30 values; of a Reference FMU its Real
+  variables, outputs first, at most 30). Best of three runs of --steps steps.
+- Four corners in libcosim (libcosimpy, as fmu_src/vehicle/engines.py uses it): one execution,
+  four slaves, 1 ms fixed step, --seconds of simulated time after the first step (in which
+  libcosim initializes); a time-series observer on the values the master loop reads, so
+  libcosim gets them from every slave after every step. Real-time factor = simulated time /
+  wall time; per corner step = wall time / (steps x 4). Each execution runs in a child process
+  (an abort of the engine cannot end the benchmark) with its own TMPDIR, where libcosim
+  unpacks the FMUs (libcosim_<uuid>/ folders): removed with it.
+
+Corners: the HMMWV's four (models/vehicles/hmmwv.toml: hmmwv_front left and mirrored,
+hmmwv_rear left and mirrored), at rest at their ride height with a 10 mm road step at t = 0
+(road.z = 0.01 m before initialization), in three builds: the Python step
+(build_fmu(compiled_step=False)), the compiled step (the default build), and the Python-free
+native variant (build_fmu(runtime="native")) where the build offers it.
+
+Goals (issue 10): the master loop of the native variant within 3x the C Reference FMU; four
+corners in libcosim at 30x real time or within 2x of four C Reference FMUs, whichever is slower.
+The floor of both is the Reference FMU with the most variables (Feedthrough).
+"""
+
+import argparse
+import contextlib
+import io
+import json
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "fmu_src"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import fmpy  # noqa: E402
+from fmpy.fmi2 import FMU2Slave  # noqa: E402
+
+import reference_fmus  # noqa: E402
+from bench_native import MASTER  # noqa: E402
+from bench_step import best  # noqa: E402
+from suspension_fmu.build import build_fmu  # noqa: E402
+from vehicle.build import corner_nodes  # noqa: E402
+from vehicle.data import CORNERS, load_vehicle  # noqa: E402
+
+STEP_NS = 1_000_000  # 1 ms, on libcosim's integer-nanosecond time base
+STEP = STEP_NS / 1e9
+CORNER_START = {"road.z": 0.01}  # a 10 mm road step at t = 0
+VEHICLE = ROOT / "models" / "vehicles" / "hmmwv.toml"
+VARIANTS = {"python step": {"compiled_step": False}, "compiled step": {},
+            "native": {"runtime": "native"}}
+LOOP_CORNERS = ("fl", "rl")  # the master loop on one front and one rear corner (a mirror costs the same)
+GOAL_LOOP, GOAL_RTF, GOAL_COSIM = 3.0, 30.0, 2.0
+US = 1e6
+
+
+def quiet(*args):
+    pass
+
+
+# -- the FMUs ------------------------------------------------------------------------------
+
+def build_corners(dist, progress=print):
+    """{variant: {corner: .fmu}} of the HMMWV's four corners; a variant the build does not
+    offer (the native one, while it is being written) maps to the reason."""
+    vehicle = load_vehicle(VEHICLE)
+    tables = reference_fmus.cache_root().parent / "bench-tables"
+    nodes = {name: corner_nodes(vehicle.corners[name].model, tables, progress) for name in CORNERS}
+    built = {}
+    for variant, options in VARIANTS.items():
+        progress(f"building the four corners, {variant} ...")
+        try:
+            built[variant] = {name: build_fmu(c.path, dist / variant.replace(" ", "_"), progress=quiet,
+                                              mirrored=c.mirrored, nodes=nodes[name], **options)
+                              for name, c in vehicle.corners.items()}
+        except (TypeError, NotImplementedError) as exc:
+            built[variant] = f"{type(exc).__name__}: {exc}"
+    return vehicle, built
+
+
+def model_of(fmu):
+    md = fmpy.read_model_description(fmu)
+    return md, {v.name: v for v in md.modelVariables}
+
+
+def reads(fmu, pad=False):
+    """Value references a master reads after each step: a corner's 30 MASTER outputs; of any
+    other FMU its Real variables, outputs first, at most as many (pad: repeated up to as many,
+    so that the master does the same getReal work: fmpy's cost grows with the count)."""
+    md, variables = model_of(fmu)
+    if all(n in variables for n in MASTER):
+        return [variables[n].valueReference for n in MASTER]
+    reals = sorted((v for v in md.modelVariables if v.type == "Real"), key=lambda v: v.causality != "output")
+    vrs = [v.valueReference for v in reals[:len(MASTER)]]
+    return (vrs * len(MASTER))[:len(MASTER)] if pad else vrs
+
+
+def start_values(fmu):
+    """{value reference: start} set before initialization: the corners' road step."""
+    _, variables = model_of(fmu)
+    return {variables[n].valueReference: value for n, value in CORNER_START.items() if n in variables}
+
+
+def variable_count(fmu):
+    return len(model_of(fmu)[0].modelVariables)
+
+
+# -- the master loop -----------------------------------------------------------------------
+
+def master_loop(fmu, steps, pad=False):
+    """Seconds per step of doStep(1 ms) + getReal(reads), best of three runs on one instance."""
+    md, _ = model_of(fmu)
+    folder = fmpy.extract(fmu)
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=folder,
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
+    try:
+        slave.instantiate()
+        start = start_values(fmu)
+        if start:
+            slave.setReal(list(start), list(start.values()))
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+        vrs = reads(fmu, pad)
+        t = [0.0]
+
+        def run():
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                slave.doStep(t[0], STEP)
+                t[0] += STEP
+                slave.getReal(vrs)
+            return (time.perf_counter() - t0) / steps
+
+        figure = best(run)
+        slave.terminate()
+        slave.freeInstance()
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+    return figure
+
+
+# -- libcosim, in a child process ----------------------------------------------------------
+
+def libcosim(fmus, seconds, work):
+    """{"rtf", "per_step", "first", "setup"} of one libcosim execution of `fmus` for `seconds`
+    after its first step. The child runs with TMPDIR in `work`, so that the folders libcosim
+    unpacks the FMUs into are this run's alone; reports any it left there, then removes them."""
+    scratch = pathlib.Path(tempfile.mkdtemp(prefix="tmp_", dir=work))
+    request = scratch / "request.json"
+    request.write_text(json.dumps({
+        "fmus": [str(f) for f in fmus], "reads": [reads(f) for f in fmus],
+        "start": [list(start_values(f).items()) for f in fmus],
+        "steps": round(seconds / STEP), "step_ns": STEP_NS}))
+    before = set(scratch.iterdir())
+    proc = subprocess.run([sys.executable, __file__, "--libcosim-child", str(request)],
+                          env={**os.environ, "TMPDIR": str(scratch)}, capture_output=True, text=True)
+    left = sorted(p.name for p in set(scratch.iterdir()) - before if p.name.startswith("libcosim_"))
+    shutil.rmtree(scratch, ignore_errors=True)
+    lines = proc.stdout.strip().splitlines()
+    if proc.returncode != 0 or not lines:
+        tail = "\n".join((proc.stdout + proc.stderr).strip().splitlines()[-8:])
+        return {"error": f"exit {proc.returncode}: {tail}"}
+    figures = json.loads(lines[-1])
+    figures["left"] = left
+    n = figures["steps"]
+    figures["rtf"] = n * STEP / figures["wall"]
+    figures["per_step"] = figures["wall"] / (n * len(fmus))
+    return figures
+
+
+def libcosim_child(request_path):
+    """The child: one execution, the slaves, their start values, an observer on what they
+    read, the first step, then the timed steps. Prints one JSON line."""
+    from libcosimpy import CosimLogging
+    from libcosimpy.CosimEnums import CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimObserver import CosimObserver
+    from libcosimpy.CosimSlave import CosimLocalSlave
+    CosimLogging.log_output_level(CosimLogging.CosimLogLevel.ERROR)
+    request = json.loads(pathlib.Path(request_path).read_text())
+    t0 = time.perf_counter()
+    execution = CosimExecution.from_step_size(step_size=request["step_ns"])
+    observer = CosimObserver.create_time_series(buffer_size=16)  # a ring: a few samples kept
+    execution.add_observer(observer)
+    slaves = []  # the Python wrappers live as long as the execution
+    for k, fmu in enumerate(request["fmus"]):
+        slaves.append(CosimLocalSlave(fmu_path=fmu, instance_name=f"c{k}"))
+        index = execution.add_local_slave(slaves[-1])
+        for vr, value in request["start"][k]:
+            execution.real_initial_value(index, vr, value)
+        for vr in request["reads"][k]:
+            observer.start_time_series(index, vr, CosimVariableType.REAL)
+    setup = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    ok = execution.step(1)  # libcosim initializes at its first step
+    first = time.perf_counter() - t1
+    n = request["steps"]
+    t2 = time.perf_counter()
+    ok = ok and execution.step(n)
+    wall = time.perf_counter() - t2
+    if not ok:
+        print(f"libcosim: a step failed ({execution.status()})", file=sys.stderr)
+        sys.exit(4)
+    print(json.dumps({"setup": setup, "first": first, "wall": wall, "steps": n}))
+
+
+# -- the report ----------------------------------------------------------------------------
+
+def libcosimpy_version():
+    import importlib.metadata
+    try:
+        return importlib.metadata.version("libcosimpy")
+    except importlib.metadata.PackageNotFoundError:
+        return "not installed"
+
+
+def verdict(ok):
+    return "met" if ok else "NOT met"
+
+
+def loop_table(rows, floors):
+    """rows: (label, fmu, values read, seconds per step); floors: the floor's (own reads, 30 reads)."""
+    print("\nmaster loop: fmpy FMU2Slave, doStep(1 ms) + getReal, per step (best of three); x floor: "
+          "against the floor reading its own Reals / reading 30 (its Reals repeated)")
+    print(f"{'FMU':40} {'vars':>5} {'reads':>5} {'us/step':>9} {'x floor':>13} {'x realtime':>10}")
+    for label, fmu, count, figure in rows:
+        ratio = f"{figure / floors[0]:6.1f} {figure / floors[1]:6.1f}" if floors else f"{'':13}"
+        print(f"{label:40} {variable_count(fmu):5d} {count:5d} {figure * US:9.1f} {ratio} "
+              f"{STEP / figure:10.1f}", flush=True)
+
+
+def cosim_row(label, figures, floor):
+    if "error" in figures:
+        print(f"{label:34} failed: {figures['error']}")
+        return
+    ratio = f"{figures['per_step'] / floor['per_step']:8.1f}" if floor else f"{'':8}"
+    print(f"{label:34} {figures['rtf']:10.1f} {figures['per_step'] * US:12.1f} {ratio} "
+          f"{figures['first'] * 1e3:9.1f} {figures['setup']:8.2f}", flush=True)
+    if figures["left"]:
+        print(f"  (libcosim left {len(figures['left'])} folder(s) in its TMPDIR: removed)")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=1000, help="master-loop steps per run (default 1000)")
+    parser.add_argument("--seconds", type=float, default=10.0,
+                        help="simulated seconds of each libcosim run (default 10)")
+    parser.add_argument("--reference-src", metavar="DIR",
+                        help=f"Reference-FMUs sources (default: ${reference_fmus.ENV})")
+    parser.add_argument("--libcosim-child", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.libcosim_child:
+        return libcosim_child(args.libcosim_child)
+
+    print(f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}; Python {sys.version.split()[0]}, "
+          f"fmpy {fmpy.__version__}, libcosimpy {libcosimpy_version()}")
+    references = reference_fmus.build(reference_fmus.DEFAULT, args.reference_src)
+    with tempfile.TemporaryDirectory(prefix="bench_cosim_") as tmp:
+        tmp = pathlib.Path(tmp)
+        vehicle, corners = build_corners(tmp)
+        available = {v: fmus for v, fmus in corners.items() if isinstance(fmus, dict)}
+        print(f"\nfour corners: {vehicle.name} " + ", ".join(
+            f"{n} = {c.path.stem}{' mirrored' if c.mirrored else ''}" for n, c in vehicle.corners.items())
+            + f"; road.z = {CORNER_START['road.z']} m from t = 0")
+        for variant, fmus in corners.items():
+            if not isinstance(fmus, dict):
+                print(f"{variant} variant: not available ({fmus})")
+        if references is None:
+            print(f"C floor skipped: no Reference-FMUs source folder; {reference_fmus.HOW}")
+            floor_name = None
+        else:
+            floor_name = max(references, key=lambda n: variable_count(references[n]))
+            counts = sorted(variable_count(f) for fmus in available.values() for f in fmus.values())
+            print(f"C floor: the Reference FMU {floor_name} ({variable_count(references[floor_name])} "
+                  f"variables, the most of those built; the corners have {counts[0]}-{counts[-1]}), "
+                  f"built from {reference_fmus.source_folder(args.reference_src)}")
+
+        rows = []
+        for name, fmu in (references or {}).items():
+            rows.append((f"{name} (C Reference FMU)", fmu, len(reads(fmu)), master_loop(fmu, args.steps)))
+            rows.append((f"{name}, its Reals repeated", fmu, len(MASTER), master_loop(fmu, args.steps, pad=True)))
+        with contextlib.redirect_stdout(io.StringIO()):  # pythonfmu FMUs may print on start-up
+            rows += [(f"{name} {vehicle.corners[name].path.stem} {variant}", fmus[name], len(MASTER),
+                      master_loop(fmus[name], args.steps))
+                     for variant, fmus in available.items() for name in LOOP_CORNERS]
+        floors = [f for label, _, _, f in rows if floor_name and label.startswith(floor_name)] or None
+        loop_table(rows, floors)
+
+        print(f"\nfour slaves in libcosim, 1 ms steps, {args.seconds:g} s after the first step "
+              f"(its libcosim initialization); per step: wall / (steps x 4)")
+        print(f"{'slaves':34} {'x realtime':>10} {'us/slave-step':>12} {'x floor':>8} "
+              f"{'first ms':>9} {'setup s':>8}")
+        cosim = {}
+        for name, fmu in (references or {}).items():
+            cosim[name] = libcosim([fmu] * 4, args.seconds, tmp)
+        floor = cosim.get(floor_name) if floor_name and "error" not in cosim[floor_name] else None
+        for name in references or {}:
+            cosim_row(f"4 x {name} (C Reference FMU)", cosim[name], floor)
+        for variant, fmus in available.items():
+            cosim[variant] = libcosim([fmus[n] for n in CORNERS], args.seconds, tmp)
+            cosim_row(f"4 corners, {variant}", cosim[variant], floor)
+
+        print("\ngoals (issue 10)")
+        print(f"master loop within {GOAL_LOOP:g}x the C Reference FMU ({floor_name or 'floor'} reading its "
+              f"own Reals / reading 30):")
+        for variant in VARIANTS:
+            if variant not in available:
+                print(f"  {variant:14} not available")
+            elif floors is None:
+                print(f"  {variant:14} floor not measured")
+            else:
+                worst = max(f for label, _, _, f in rows if label.endswith(" " + variant))
+                own, same = worst / floors[0], worst / floors[1]
+                print(f"  {variant:14} {own:5.1f}x: {verdict(own <= GOAL_LOOP)} / {same:5.1f}x: "
+                      f"{verdict(same <= GOAL_LOOP)}" + ("  (the goal's variant)" if variant == "native" else ""))
+        target = GOAL_RTF if floor is None else min(GOAL_RTF, floor["rtf"] / GOAL_COSIM)
+        why = (f"{GOAL_RTF:g}x real time (floor not measured)" if floor is None else
+               f"the slower of {GOAL_RTF:g}x real time and {GOAL_COSIM:g}x the floor's step "
+               f"({floor['rtf'] / GOAL_COSIM:.1f}x real time)")
+        print(f"four corners in libcosim: at least {target:.1f}x real time, {why}:")
+        for variant in VARIANTS:
+            if variant not in available:
+                print(f"  {variant:14} not available")
+                continue
+            figures = cosim[variant]
+            if "error" not in figures:
+                extra = f", {figures['per_step'] / floor['per_step']:.1f}x the floor's step" if floor else ""
+                print(f"  {variant:14} {figures['rtf']:6.1f}x real time{extra}: "
+                      f"{verdict(figures['rtf'] >= target)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,259 @@
+"""The Python-free corner FMU: `build_fmu.py --runtime native`.
+
+Its binary is the corner's compiled step (suspension/native/corner_step.c, the very source the
+Python FMU's core steps with), the FMI glue the Python FMU's shim uses (native/fmi2_calls.c,
+fmi2_common.c) and the model side in C (native/corner_fmu.c: what slave.py does). It needs no
+Python, numpy or pythonfmu where it runs: libc and libm only.
+
+What is fixed at build time: the hardpoints and the body masses (the kinematic tables depend
+on them; the Python FMU re-solves the tables when they change). Every other variable of the
+Python FMU is here, with the same name, unit, range, start and checks, the tunables (spring,
+damper and tyre rates, free lengths, table scales) tunable. Value references differ (the
+fixed ones are left out and the rest numbered 0..N-1): masters couple by name.
+
+The FMU's files:
+
+    modelDescription.xml                 model_description.describe, as the Python FMU's
+    binaries/linux64/<id>.so             corner_fmu.c + fmi2_calls.c + fmi2_common.c + corner_step.c
+    resources/corner_fmu.bin             the variables, tables and laws (native/corner_fmu.h)
+    resources/fmu_interface.txt          GUID and variable count (native.fmu_interface)
+    resources/model.toml                 the model file as written, for people
+    sources/                             the C sources and headers the binary was built from
+
+Its FMU state serializes to a header line (fmi2_calls.c) and a block of doubles
+(corner_fmu.h, corner_saved): not interchangeable with the Python FMU's JSON state, and each
+refuses the other's with a message (the GUIDs differ).
+"""
+
+import dataclasses
+import importlib.metadata
+import math
+import os
+import shutil
+import struct
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from suspension import kernel
+from suspension.corner import INPUTS, MAX_ADVANCE, MAX_INTERNAL_STEPS, Corner
+from suspension.mechanism import Mechanism, check_mechanism
+from suspension.model import load_model, mirror
+from suspension.tables import Nodes, Tables
+
+from . import interface, model_description, native, packaging
+from .fmi2slave import LOG_CATEGORIES
+
+NATIVE_DIR = Path(__file__).with_name("native")
+HEADER = NATIVE_DIR / "corner_fmu.h"
+SOURCES = (NATIVE_DIR / "corner_fmu.c", NATIVE_DIR / "fmi2_common.c", NATIVE_DIR / "fmi2_calls.c",
+           kernel.SOURCE)
+HEADERS = (HEADER, NATIVE_DIR / "shim.h", NATIVE_DIR / "fmi2_abi.h", kernel.HEADER)
+_TEXT = HEADER.read_text()
+LAYOUT = kernel.read_enums(_TEXT)
+DEFINES = kernel.read_defines(_TEXT)
+F, V = LAYOUT["corner_fmu"], LAYOUT["variable_record"]
+CAUSALITY, VARIABILITY = LAYOUT["corner_causality"], LAYOUT["corner_variability"]
+ROLE = LAYOUT["corner_role"]
+DATA_FILE = "corner_fmu.bin"
+CFLAGS = ("-std=c11", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-DCORNER_API=",
+          "-Wall", "-Wextra", "-fno-math-errno", "-s", "-Wl,-Bsymbolic", "-Wl,--hash-style=gnu",
+          "-Wl,--build-id=sha1")
+LIBS = ("-lm", "-ldl", "-lpthread")
+CAPABILITIES = {
+    "canHandleVariableCommunicationStepSize": True,
+    "canGetAndSetFMUstate": True,
+    "canSerializeFMUstate": True,
+    "canInterpolateInputs": False,
+    "needsExecutionTool": False,
+    "canBeInstantiatedOnlyOncePerProcess": False,
+    "canNotUseMemoryManagementFunctions": True,  # it allocates with malloc, as the Python FMU's shim
+}
+
+
+def fixed_by_build(model):
+    """Names of the Python FMU's variables this variant fixes: they need the kinematic solver."""
+    names = [f"{body}.mass" for body in model.bodies]
+    names += [f"hardpoints.{p}.{c}" for p in model.points for c in "xyz"]
+    return names
+
+
+def variables(model, ride_height):
+    """The Python FMU's variables less `fixed_by_build`, in the same order."""
+    dropped = set(fixed_by_build(model))
+    return [v for v in interface.variables(model, INPUTS, ride_height) if v.name not in dropped]
+
+
+def _unit_model(model):
+    """`model` with every spring table unscaled: the laws block carries the curve at scale 1 and
+    the factor in SP_SCALE, so table_scale stays tunable in C."""
+    springs = {name: dataclasses.replace(s, table_scale=1.0) if s.table is not None else s
+               for name, s in model.springs.items()}
+    return model.replace(springs=springs)
+
+
+def _targets(model, corner, laws):
+    """{parameter name: (role, target)} for every parameter the C side applies."""
+    SP, DP, L = kernel.SP, kernel.DP, kernel.L
+    off_springs, off_dampers = int(laws[L["L_OFF_SPRINGS"]]), int(laws[L["L_OFF_DAMPERS"]])
+    out = {"gravity": (ROLE["R_LAW"], L["L_GRAVITY"]),
+           "initial.travel": (ROLE["R_INITIAL_TRAVEL"], 0),
+           "initial.equilibrium": (ROLE["R_INITIAL_EQUILIBRIUM"], 0),
+           "solver.max_step": (ROLE["R_MAX_STEP"], 0),
+           "tyre.external": (ROLE["R_TYRE_EXTERNAL"], 0),
+           "tyre.stiffness": (ROLE["R_LAW"], L["L_K_TYRE"]),
+           "tyre.damping": (ROLE["R_LAW"], L["L_C_TYRE"])}
+    for j, name in enumerate(model.springs):
+        base = off_springs + j * SP["SP_SIZE"]
+        out[f"{name}.free_length"] = (ROLE["R_LAW"], base + SP["SP_FREE_LENGTH"])
+        out[f"{name}.stiffness"] = (ROLE["R_LAW"], base + SP["SP_RATE"])
+        out[f"{name}.table_scale"] = (ROLE["R_LAW"], base + SP["SP_SCALE"])
+    for j, name in enumerate(model.dampers):
+        base = off_dampers + j * DP["DP_SIZE"]
+        out[f"{name}.bump"] = (ROLE["R_LAW"], base + DP["DP_BUMP_RATE"])
+        out[f"{name}.rebound"] = (ROLE["R_LAW"], base + DP["DP_REBOUND_RATE"])
+    return out
+
+
+def data_file(model, tables, variables, ride_height, static_deflection, source_file):
+    """The bytes of resources/corner_fmu.bin (native/corner_fmu.h)."""
+    unit = Corner(_unit_model(model), tables=tables, native=False)
+    tables_block = kernel.tables_block(unit)
+    laws = kernel.laws_block(unit)
+    for j, spring in enumerate(model.springs.values()):  # the design factor on the unscaled curve
+        if spring.table is not None:
+            slot = int(laws[kernel.L["L_OFF_SPRINGS"]]) + j * kernel.SP["SP_SIZE"] + kernel.SP["SP_SCALE"]
+            laws[slot] = spring.table_scale
+    targets = _targets(model, unit, laws)
+    text = bytearray()
+
+    def put(string):
+        start = len(text)
+        text.extend(string.encode("utf-8") + b"\0")
+        return start
+
+    records = np.zeros((len(variables), V["V_SIZE"]))
+    for i, var in enumerate(variables):
+        r = records[i]
+        r[V["V_CAUSALITY"]] = CAUSALITY["C_" + {"parameter": "PARAMETER", "input": "INPUT",
+                                                  "output": "OUTPUT"}[var.causality]]
+        r[V["V_VARIABILITY"]] = VARIABILITY["VY_" + var.variability.upper()]
+        if var.causality == "input":
+            role, target = ROLE["R_INPUT"], kernel.S["S_" + interface.INPUTS[var.name].upper()]
+        elif var.causality == "output":
+            role, target = ROLE["R_OUTPUT"], unit.output_names.index(var.name)
+        elif var.name in targets:
+            role, target = targets[var.name]
+            if role == ROLE["R_LAW"] and not laws[target] == var.start:
+                raise RuntimeError(f"{var.name}: start {var.start!r} but the laws block holds "
+                                   f"{laws[target]!r}: native_fmu and kernel disagree")
+        else:
+            raise RuntimeError(f"{var.name}: a parameter the native FMU does not know how to apply")
+        r[V["V_ROLE"]], r[V["V_TARGET"]] = role, target
+        r[V["V_MIN"]] = math.nan if var.min is None else var.min
+        r[V["V_MAX"]] = math.nan if var.max is None else var.max
+        r[V["V_START"]] = 0.0 if var.start is None else var.start
+        r[V["V_NAME"]], r[V["V_UNIT"]] = put(var.name), put(var.unit or "")
+    header = np.zeros(F["F_HEADER"])
+    off_vars = F["F_HEADER"]
+    off_tables = off_vars + records.size
+    off_laws = off_tables + len(tables_block)
+    size = off_laws + len(laws)
+    source = put(source_file)
+    values = {"F_MAGIC": DEFINES["CORNER_FMU_MAGIC"], "F_VERSION": DEFINES["CORNER_FMU_VERSION"],
+              "F_SIZE": size, "F_NV": len(variables), "F_OFF_VARS": off_vars,
+              "F_OFF_TABLES": off_tables, "F_OFF_LAWS": off_laws, "F_LAWS_SIZE": len(laws),
+              "F_TEXT_SIZE": len(text), "F_RIDE_HEIGHT": ride_height,
+              "F_STATIC_DEFLECTION": static_deflection, "F_SOURCE_FILE": source,
+              "F_MAX_ADVANCE": MAX_ADVANCE, "F_MAX_INTERNAL_STEPS": MAX_INTERNAL_STEPS}
+    for name, value in values.items():
+        header[F[name]] = value
+    doubles = np.concatenate([header, records.ravel(), tables_block, laws]).astype("<f8")
+    return doubles.tobytes() + bytes(text)
+
+
+def compile_library(output, compiler=None):
+    """Compile the native FMU's binary (linux64) into `output`; RuntimeError if it fails."""
+    compiler = compiler or native.find_compiler()
+    with tempfile.TemporaryDirectory(prefix="corner_fmu_") as tmp:
+        for path in SOURCES + HEADERS:
+            shutil.copyfile(path, Path(tmp, path.name))
+        command = [compiler, *CFLAGS, f"-ffile-prefix-map={tmp}=.", "-o", "fmu.so",
+                   *(p.name for p in SOURCES), *LIBS]
+        result = subprocess.run(command, cwd=tmp, capture_output=True, text=True,
+                                env=dict(os.environ, LC_ALL="C", SOURCE_DATE_EPOCH="0"))
+        if result.returncode != 0:
+            raise RuntimeError(f"compiling the native FMU failed ({' '.join(command)}):\n{result.stderr}")
+        shutil.copyfile(Path(tmp, "fmu.so"), output)
+    Path(output).chmod(0o755)
+
+
+def sources_digest(model_path, variant):
+    parts = [Path(model_path).read_bytes(), variant] + [p.read_bytes() for p in SOURCES + HEADERS]
+    parts += [Path(__file__).read_bytes(), Path(interface.__file__).read_bytes()]
+    return model_description.guid_for(*parts)
+
+
+def build(model_path, dist, progress=print, mirrored=False, nodes=None):
+    """Build `dist/native/<name>.fmu`, the Python-free FMU of a model file; return its path."""
+    model_path = Path(model_path)
+    model = load_model(model_path)
+    if mirrored:
+        model = mirror(model, name=f"{model.name}_right")
+        check_mechanism(model)
+    mech = Mechanism(model)
+    if nodes is None:
+        progress(f"{model.name}: solving kinematic tables")
+        nodes = Nodes.solve(mech)
+    tables = Tables(mech, nodes)
+    corner = Corner(model, tables=tables, native=False)
+    ride_height = corner.ride_height
+    deflection = corner.static_tyre_load / corner.k_t
+    spec = variables(model, ride_height)
+    source_file = model_path.name
+    blob = data_file(model, tables, spec, ride_height, deflection, source_file)
+    guid = sources_digest(model_path, blob)
+    identifier = model.name
+    dist = Path(dist) / "native"
+    dist.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="suspension_native_build_") as tmp:
+        fmu = Path(tmp) / "fmu"
+        resources = fmu / "resources"
+        resources.mkdir(parents=True)
+        (resources / DATA_FILE).write_bytes(blob)
+        shutil.copy(model_path, resources / "model.toml")
+        (resources / native.INTERFACE_FILE_NAME).write_text(
+            native.fmu_interface(identifier, guid, len(spec)), encoding="utf-8")
+        (fmu / "sources").mkdir()
+        for path in SOURCES + HEADERS:
+            shutil.copy(path, fmu / "sources" / path.name)
+        (fmu / "binaries" / "linux64").mkdir(parents=True)
+        progress(f"{model.name}: compiling the native FMU")
+        compile_library(fmu / "binaries" / "linux64" / f"{identifier}.so")
+        xml = model_description.describe(
+            spec, model_name=model.name, model_identifier=identifier,
+            description=model.description + " (native runtime: no Python; hardpoints and masses "
+            "fixed at build)", guid=guid, default_experiment=_default_experiment(),
+            generation_tool="suspension-fmu build_fmu.py --runtime native",
+            version=importlib.metadata.version("suspension-fmu"), capabilities=CAPABILITIES,
+            log_categories=LOG_CATEGORIES)
+        (fmu / packaging.MODEL_DESCRIPTION).write_bytes(xml)
+        native.check_model_description(fmu, guid, len(spec))
+        target = dist / f"{model.name}.fmu"
+        packaging.write_reproducible_zip(fmu, target)
+    progress(f"{model.name}: wrote {target}")
+    return target
+
+
+def _default_experiment():
+    from .build import DEFAULT_EXPERIMENT
+    return DEFAULT_EXPERIMENT
+
+
+def read_data(path):
+    """The header and variable records of a corner_fmu.bin (for tests and tools)."""
+    raw = Path(path).read_bytes()
+    header = struct.unpack_from(f"<{F['F_HEADER']}d", raw)
+    return header

@@ -3,6 +3,8 @@
     python build_fmu.py                          # every models/*.toml into dist/
     python build_fmu.py models/hmmwv_front.toml  # one model
     python build_fmu.py --mirror models/hmmwv_front.toml   # its right-hand corner, hmmwv_front_right.fmu
+    python build_fmu.py --runtime native         # the Python-free FMUs into dist/native/ (C only;
+                                                 # hardpoints and masses fixed at build)
     python build_fmu.py --vehicle models/vehicles/hmmwv.toml  # the whole vehicle's FMUs and one SSP
                                                  # per manoeuvre into dist/vehicle/ (./run vehicle runs them)
 

@@ -124,6 +124,10 @@ def add_build_arguments(parser):
                         help="output folder (default: dist/)")
     parser.add_argument("--mirror", action="store_true",
                         help="build the right-hand corner of each (left-hand) model: <name>_right.fmu")
+    parser.add_argument("--runtime", choices=("python", "native"), default="python",
+                        help="python (default): the FMU runs the Python core (needs Python and numpy "
+                        "where it runs; every parameter tunable); native: the Python-free FMU, "
+                        "<dist>/native/<name>.fmu (C only; hardpoints and masses fixed at build)")
     parser.add_argument("--vehicle", type=Path, metavar="FILE",
                         help="a vehicle data file (models/vehicles/): build its corner, chassis, tyre and "
                         "driver FMUs and write one SSP per manoeuvre into <dist>/vehicle")
@@ -141,19 +145,19 @@ def build(args):
         for path in models:
             need_file(path, "model file", f"give a model file such as {MODELS / 'swing_arm.toml'}")
         for path in models:
-            build_model(path, args.dist, args.mirror)
+            build_model(path, args.dist, args.mirror, getattr(args, "runtime", "python"))
     except ModelError as exc:  # its message names the file, the key, the value and the rule
         raise UserError(str(exc)) from None
     return 0
 
 
-def build_model(path, dist, mirrored):
+def build_model(path, dist, mirrored, runtime="python"):
     """One FMU: its kinematic tables solved here under a progress bar (the slow part of a
     build), then suspension_fmu.build.build_fmu with them, which prints its stages."""
     from suspension_fmu.build import build_fmu
 
     nodes = solve_tables(path, mirrored)
-    return build_fmu(path, dist, progress=print_flush, mirrored=mirrored, nodes=nodes)
+    return build_fmu(path, dist, progress=print_flush, mirrored=mirrored, nodes=nodes, runtime=runtime)
 
 
 def solve_tables(path, mirrored):

@@ -25,6 +25,12 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#ifndef _WIN32
+#include <fcntl.h>
+#include <sys/mman.h>
+#include <sys/stat.h>
+#include <unistd.h>
+#endif
 
 #define CORNER_MAGIC 0x434f524eu /* "CORN" */
 #define TEXT_MAX 4096
@@ -90,6 +96,50 @@ static int role_index(const Data *d, int role)
     return -1;
 }
 
+/* The file's bytes, mapped read-only (the tables are tens of MB: mapped, an instance touches
+   only the pages of the travel it visits, so start-up does not read them all); NULL and err
+   if it cannot be had. Without mmap (win64) it is read into memory. */
+static double *map_file(const char *path, long *bytes, char *err, size_t errn)
+{
+    void *p = NULL;
+#ifndef _WIN32
+    int fd = open(path, O_RDONLY | O_CLOEXEC);
+    struct stat st;
+    if (fd >= 0 && fstat(fd, &st) == 0 && st.st_size > 0) {
+        p = mmap(NULL, (size_t)st.st_size, PROT_READ, MAP_PRIVATE, fd, 0);
+        if (p == MAP_FAILED) p = NULL;
+        else *bytes = (long)st.st_size;
+    }
+    int e = errno;
+    if (fd >= 0) close(fd);
+    if (!p)
+        snprintf(err, errn, "fmi2Instantiate: cannot read %s (%s): the FMU is incomplete, "
+                 "rebuild it with build_fmu.py --runtime native", path, strerror(e));
+#else
+    FILE *f = fopen(path, "rb");
+    if (f && fseek(f, 0, SEEK_END) == 0 && (*bytes = ftell(f)) > 0 && fseek(f, 0, SEEK_SET) == 0 &&
+        (p = malloc((size_t)*bytes)) && fread(p, 1, (size_t)*bytes, f) != (size_t)*bytes) {
+        free(p);
+        p = NULL;
+    }
+    if (!p)
+        snprintf(err, errn, "fmi2Instantiate: cannot read %s (%s): the FMU is incomplete, "
+                 "rebuild it with build_fmu.py --runtime native", path, f ? "short read" : strerror(errno));
+    if (f) fclose(f);
+#endif
+    return (double *)p;
+}
+
+static void unmap_file(double *blob, long bytes)
+{
+#ifndef _WIN32
+    munmap(blob, (size_t)bytes);
+#else
+    (void)bytes;
+    free(blob);
+#endif
+}
+
 /* The data of the FMU whose resources folder is `resources`; NULL and err if it cannot be read. */
 static const Data *load_data(const char *resources, char *err, size_t errn)
 {
@@ -103,20 +153,8 @@ static const Data *load_data(const char *resources, char *err, size_t errn)
         pthread_mutex_unlock(&g_data_lock);
         return d;
     }
-    FILE *f = fopen(path, "rb");
     long bytes = -1;
-    double *blob = NULL;
-    if (f && fseek(f, 0, SEEK_END) == 0 && (bytes = ftell(f)) > 0 && fseek(f, 0, SEEK_SET) == 0 &&
-        (blob = malloc((size_t)bytes + 1)) && fread(blob, 1, (size_t)bytes, f) == (size_t)bytes) {
-        ((char *)blob)[bytes] = '\0';
-    } else {
-        snprintf(err, errn, "fmi2Instantiate: cannot read %s (%s): the FMU is incomplete, "
-                 "rebuild it with build_fmu.py --runtime native", path,
-                 f ? "short read" : strerror(errno));
-        free(blob);
-        blob = NULL;
-    }
-    if (f) fclose(f);
+    double *blob = map_file(path, &bytes, err, errn);
     if (!blob) {
         pthread_mutex_unlock(&g_data_lock);
         return NULL;
@@ -128,7 +166,7 @@ static const Data *load_data(const char *resources, char *err, size_t errn)
         (double)bytes != blob[F_SIZE] * sizeof(double) + blob[F_TEXT_SIZE]) {
         snprintf(err, errn, "fmi2Instantiate: %s: %s", path,
                  !d ? "out of memory" : (why[0] ? why : "its size disagrees with its header"));
-        free(blob);
+        unmap_file(blob, bytes);
         free(d);
         pthread_mutex_unlock(&g_data_lock);
         return NULL;
@@ -157,10 +195,10 @@ static const Data *load_data(const char *resources, char *err, size_t errn)
     d->i_max_step = role_index(d, R_MAX_STEP);
     d->i_external = role_index(d, R_TYRE_EXTERNAL);
     if (d->i_travel < 0 || d->i_equilibrium < 0 || d->i_max_step < 0 || d->i_external < 0 ||
-        d->text[d->text_size - 1] != '\0') {
+        d->text_size == 0 || d->text[d->text_size - 1] != '\0') {
         snprintf(err, errn, "fmi2Instantiate: %s lacks initial.travel, initial.equilibrium, "
                  "solver.max_step or tyre.external, or its text is cut", path);
-        free(blob);
+        unmap_file(blob, bytes);
         free(d);
         pthread_mutex_unlock(&g_data_lock);
         return NULL;

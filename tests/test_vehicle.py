@@ -416,3 +416,26 @@ def test_libcosim_and_fmpy_agree(build, runs, tmp_path):
           f"{lib.real_time_factor:.3f}, fmpy {jacobi.real_time_factor:.3f}")
     assert worst < 1e-12
     assert 1.4 < diff[1e-3] / diff[0.5e-3] < 2.8
+
+
+def test_native_corners_give_the_same_vehicle(build, runs, tmp_path):
+    """The vehicle with the Python-free corner FMUs (build_vehicle(runtime="native")) runs the
+    step steer as with the Python corners: the corners are the same equations compiled, so
+    every recorded output agrees to round-off carried through the closed loop."""
+    native = build_vehicle(VEHICLE, tmp_path / "vehicle", progress=lambda *a: None, cache=CACHE,
+                           runtime="native")
+    assert all("/native/" in str(native.fmus[c]) for c in CORNERS)
+    path = ssp.write_ssp(system(native, MANOEUVRES["step_steer"]), tmp_path / "step_steer.ssp")
+    result = engines.run_libcosim(path, outputs=outputs(build), check=False)
+    python = runs["step_steer"]
+    worst, where = 0.0, None
+    for c, names in outputs(build).items():
+        for v in names:
+            x, y = result[c, v], python[c, v]
+            d = np.max(np.abs(x - y)) / max(np.max(np.abs(y)), 1e-9)
+            if d > worst:
+                worst, where = d, f"{c}.{v}"
+    print(f"\nnative corners against Python corners, step steer in libcosim: largest difference "
+          f"{worst:.1e} of peak ({where}); real-time factor {result.real_time_factor:.3f} against "
+          f"{python.real_time_factor:.3f}")
+    assert worst < 1e-9

@@ -137,9 +137,10 @@ def _stop_travel(corner, spring, length, a, b):
     return brentq(gap, a, b, xtol=1e-9)
 
 
-def build_vehicle(path, dist, progress=print, cache=None):
+def build_vehicle(path, dist, progress=print, cache=None, runtime="python"):
     """Build every FMU of the vehicle in `path` into `dist` and solve its statics; the corners'
-    tables are cached in `cache` (default `<dist>/.tables`)."""
+    tables are cached in `cache` (default `<dist>/.tables`). `runtime="native"`: the corners are
+    the Python-free FMUs (suspension_fmu.native_fmu; the chassis, tyre and driver stay Python)."""
     vehicle = load_vehicle(path)
     dist = Path(dist)
     cache = Path(cache) if cache else dist / ".tables"
@@ -151,7 +152,8 @@ def build_vehicle(path, dist, progress=print, cache=None):
         tables[name] = Tables(Mechanism(c.model), nodes)
         key = (c.path, c.mirrored)
         if key not in built:
-            built[key] = build_fmu(c.path, dist, progress=progress, mirrored=c.mirrored, nodes=nodes)
+            built[key] = build_fmu(c.path, dist, progress=progress, mirrored=c.mirrored, nodes=nodes,
+                                   runtime=runtime)
         fmus[name] = built[key]
     tyre_data = load_tyre(vehicle.tyre_path)
     tyre = Tyre(tyre_data)

@@ -123,14 +123,19 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("manoeuvres", nargs="*", default=list(MANOEUVRES), help=f"of {list(MANOEUVRES)}")
     parser.add_argument("--vehicle", type=Path, default=ROOT / "models/vehicles/hmmwv.toml")
-    parser.add_argument("--dist", type=Path, default=ROOT / "dist/vehicle")
-    parser.add_argument("--out", type=Path, default=ROOT / "out/vehicle")
+    parser.add_argument("--dist", type=Path, help="default dist/vehicle (dist/vehicle_native with --runtime native)")
+    parser.add_argument("--out", type=Path, help="default out/vehicle (out/vehicle_native with --runtime native)")
+    parser.add_argument("--runtime", choices=("python", "native"), default="python",
+                        help="the corners' FMUs: python (default) or the Python-free native ones")
     parser.add_argument("--engine", choices=("libcosim", "fmpy", "both"), default="libcosim")
     args = parser.parse_args(argv)
     unknown = [m for m in args.manoeuvres if m not in MANOEUVRES]
     if unknown:
         parser.error(f"unknown manoeuvre(s) {unknown}: choose from {list(MANOEUVRES)}")
-    build = build_vehicle(args.vehicle, args.dist)
+    suffix = "_native" if args.runtime == "native" else ""
+    args.dist = args.dist or ROOT / f"dist/vehicle{suffix}"
+    args.out = args.out or ROOT / f"out/vehicle{suffix}"
+    build = build_vehicle(args.vehicle, args.dist, runtime=args.runtime)
     paths = write_systems(build, args.dist, args.manoeuvres)
     args.out.mkdir(parents=True, exist_ok=True)
     summary = {"statics": build.statics, "runs": {}}

@@ -15,6 +15,7 @@ The FMU's files:
 
     modelDescription.xml                 model_description.describe, as the Python FMU's
     binaries/linux64/<id>.so             corner_fmu.c + fmi2_calls.c + fmi2_common.c + corner_step.c
+    binaries/win64/<id>.dll              the same, cross-compiled with mingw-w64 when it is installed
     resources/corner_fmu.bin             the variables, tables and laws (native/corner_fmu.h)
     resources/fmu_interface.txt          GUID and variable count (native.fmu_interface)
     resources/model.toml                 the model file as written, for people
@@ -62,6 +63,12 @@ CFLAGS = ("-std=c11", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-DCORNE
           "-Wall", "-Wextra", "-fno-math-errno", "-s", "-Wl,-Bsymbolic", "-Wl,--hash-style=gnu",
           "-Wl,--build-id=sha1")
 LIBS = ("-lm", "-ldl", "-lpthread")
+# win64 with mingw-w64 (Debian's gcc-mingw-w64-x86-64), when it is installed: C99 printf (%zu),
+# the C runtime and winpthreads linked in (the DLL needs only KERNEL32 and msvcrt), no time stamp.
+WIN64_COMPILER = "x86_64-w64-mingw32-gcc"
+WIN64_CFLAGS = ("-std=c11", "-O2", "-shared", "-D__USE_MINGW_ANSI_STDIO=1", "-DCORNER_API=", "-Wall",
+                "-Wextra", "-fno-math-errno", "-s", "-static", "-Wl,--no-insert-timestamp")
+WIN64_LIBS = ("-lm", "-lpthread")
 CAPABILITIES = {
     "canHandleVariableCommunicationStepSize": True,
     "canGetAndSetFMUstate": True,
@@ -174,14 +181,20 @@ def data_file(model, tables, variables, ride_height, static_deflection, source_f
     return doubles.tobytes() + bytes(text)
 
 
-def compile_library(output, compiler=None):
-    """Compile the native FMU's binary (linux64) into `output`; RuntimeError if it fails."""
-    compiler = compiler or native.find_compiler()
+def compile_library(output, platform="linux64"):
+    """Compile the native FMU's binary for `platform` (linux64, or win64 with mingw-w64) into
+    `output`; RuntimeError if it fails."""
+    if platform == "win64":
+        compiler, flags, libs = shutil.which(WIN64_COMPILER), WIN64_CFLAGS, WIN64_LIBS
+        if compiler is None:
+            raise RuntimeError(f"no {WIN64_COMPILER} (apt-get install gcc-mingw-w64-x86-64)")
+    else:
+        compiler, flags, libs = native.find_compiler(), CFLAGS, LIBS
     with tempfile.TemporaryDirectory(prefix="corner_fmu_") as tmp:
         for path in SOURCES + HEADERS:
             shutil.copyfile(path, Path(tmp, path.name))
-        command = [compiler, *CFLAGS, f"-ffile-prefix-map={tmp}=.", "-o", "fmu.so",
-                   *(p.name for p in SOURCES), *LIBS]
+        command = [compiler, *flags, f"-ffile-prefix-map={tmp}=.", "-o", "fmu.so",
+                   *(p.name for p in SOURCES), *libs]
         result = subprocess.run(command, cwd=tmp, capture_output=True, text=True,
                                 env=dict(os.environ, LC_ALL="C", SOURCE_DATE_EPOCH="0"))
         if result.returncode != 0:
@@ -232,6 +245,9 @@ def build(model_path, dist, progress=print, mirrored=False, nodes=None):
         (fmu / "binaries" / "linux64").mkdir(parents=True)
         progress(f"{model.name}: compiling the native FMU")
         compile_library(fmu / "binaries" / "linux64" / f"{identifier}.so")
+        if shutil.which(WIN64_COMPILER):  # cross-compiled: the same sources (README says what is tested)
+            (fmu / "binaries" / "win64").mkdir()
+            compile_library(fmu / "binaries" / "win64" / f"{identifier}.dll", platform="win64")
         xml = model_description.describe(
             spec, model_name=model.name, model_identifier=identifier,
             description=model.description + " (native runtime: no Python; hardpoints and masses "

@@ -113,7 +113,71 @@
  */
 
 #define _GNU_SOURCE
+#ifdef _WIN32
+/* win64 (cross-compiled with mingw-w64, run under Wine by tests/test_native_fmu.py): the few
+   POSIX calls this master makes, on the Win32 API; the FMU is binaries/win64/<id>.dll. */
+#include <windows.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/types.h>
+#define RTLD_NOW 0
+#define RTLD_LOCAL 0
+#define PLATFORM_DIR "win64"
+#define LIBRARY_SUFFIX ".dll"
+static void *dlopen(const char *path, int flags) { (void)flags; return (void *)LoadLibraryA(path); }
+static void *dlsym(void *lib, const char *name) { return (void *)GetProcAddress((HMODULE)lib, name); }
+static int dlclose(void *lib) { return FreeLibrary((HMODULE)lib) ? 0 : -1; }
+static const char *dlerror(void)
+{
+    static char text[64];
+    snprintf(text, sizeof text, "Win32 error %lu", (unsigned long)GetLastError());
+    return text;
+}
+static char *realpath(const char *path, char *out)
+{
+    if (!_fullpath(out, path, 4096)) return NULL;
+    for (char *c = out; *c; c++)
+        if (*c == '\\') *c = '/';
+    return out;
+}
+static char *strndup(const char *s, size_t n)
+{
+    size_t k = strnlen(s, n);
+    char *out = malloc(k + 1);
+    if (out) {
+        memcpy(out, s, k);
+        out[k] = '\0';
+    }
+    return out;
+}
+static ssize_t getline(char **line, size_t *cap, FILE *f)
+{
+    size_t k = 0;
+    int c;
+    if (!*line || !*cap) {
+        *cap = 256;
+        if (!(*line = malloc(*cap))) return -1;
+    }
+    while ((c = fgetc(f)) != EOF) {
+        if (k + 2 > *cap) {
+            char *bigger = realloc(*line, *cap * 2);
+            if (!bigger) return -1;
+            *line = bigger;
+            *cap *= 2;
+        }
+        (*line)[k++] = (char)c;
+        if (c == '\n') break;
+    }
+    if (k == 0) return -1;
+    (*line)[k] = '\0';
+    return (ssize_t)k;
+}
+#else
 #include <dlfcn.h>
+#define PLATFORM_DIR "linux64"
+#define LIBRARY_SUFFIX ".so"
+#endif
 #include <errno.h>
 #include <math.h>
 #include <stdarg.h>
@@ -222,7 +286,7 @@ static void *load_symbol(Fmu *f, const char *name)
 static int load_fmu(Fmu *f)
 {
     char path[4096];
-    snprintf(path, sizeof path, "%s/binaries/linux64/%s.so", f->dir, f->id);
+    snprintf(path, sizeof path, "%s/binaries/" PLATFORM_DIR "/%s" LIBRARY_SUFFIX, f->dir, f->id);
     f->lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
     if (!f->lib) {
         fprintf(stderr, "fmi_host: dlopen failed: %s\n", dlerror());
@@ -659,7 +723,7 @@ static char *read_guid(const char *dir)
 /* "file://" + path, percent-encoded like Python's pathlib.Path.as_uri(). */
 static void file_uri(const char *path, char *out, size_t n)
 {
-    size_t k = (size_t)snprintf(out, n, "file://");
+    size_t k = (size_t)snprintf(out, n, path[0] == '/' ? "file://" : "file:///"); /* C:/... */
     for (const unsigned char *p = (const unsigned char *)path; *p && k + 4 < n; p++) {
         unsigned char c = *p;
         if ((c >= 'A' && c <= 'Z') || (c >= 'a' && c <= 'z') || (c >= '0' && c <= '9') ||
@@ -680,7 +744,7 @@ static int replay_main(int argc, char **argv)
     const char *seq_path = argv[0], *dir_arg = argv[1], *id = argv[2];
     char dir[4096], path[4200], uri[13000];
     if (!realpath(dir_arg, dir)) { perror(dir_arg); return 1; }
-    snprintf(path, sizeof path, "%s/binaries/linux64/%s.so", dir, id);
+    snprintf(path, sizeof path, "%s/binaries/" PLATFORM_DIR "/%s" LIBRARY_SUFFIX, dir, id);
     char resources[4200];
     snprintf(resources, sizeof resources, "%s/resources", dir);
     file_uri(resources, uri, sizeof uri);
@@ -1049,7 +1113,8 @@ int main(int argc, char **argv)
     for (int f = 0; f < nfmus; f++) {
         char uri[4200];
         if (load_fmu(&fmus[f])) return 1;
-        snprintf(uri, sizeof uri, "file://%s/resources", fmus[f].dir);
+        snprintf(uri, sizeof uri, "%s%s/resources", fmus[f].dir[0] == '/' ? "file://" : "file:///",
+                 fmus[f].dir);
         for (int k = 0; k < ncopies; k++) {
             static fmi2CallbackFunctions callbacks = {logger, calloc, free, NULL, NULL};
             Instance *in = &ins[nins];

@@ -236,7 +236,7 @@ typedef struct {
 static Corner *corner_of(fmi2Component c) { return (Corner *)c; }
 
 static void message(const Corner *C, fmi2Status status, const char *fmt, ...)
-    __attribute__((format(printf, 3, 4)));
+    PRINTF_LIKE(3, 4);
 
 static void message(const Corner *C, fmi2Status status, const char *fmt, ...)
 {

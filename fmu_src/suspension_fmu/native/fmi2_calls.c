@@ -107,7 +107,7 @@ static void mask_names(unsigned mask, char *out, size_t n)
 
 /* A refused call: logged as fmi2Error, nothing changed. */
 static fmi2Status refuse(ShimInstance *s, const char *fmt, ...)
-    __attribute__((format(printf, 2, 3)));
+    PRINTF_LIKE(2, 3);
 
 static fmi2Status refuse(ShimInstance *s, const char *fmt, ...)
 {

@@ -11,7 +11,11 @@
 #define _GNU_SOURCE
 #include "shim.h"
 
+#ifdef _WIN32
+#include <windows.h>
+#else
 #include <dlfcn.h>
+#endif
 #include <errno.h>
 #include <limits.h>
 #include <pthread.h>
@@ -36,7 +40,7 @@ const char *default_category(fmi2Status status)
 }
 
 void host_log(const fmi2CallbackFunctions *cb, fmi2String name, fmi2Status status,
-                     const char *fmt, ...) __attribute__((format(printf, 4, 5)));
+                     const char *fmt, ...) PRINTF_LIKE(4, 5);
 
 void host_log(const fmi2CallbackFunctions *cb, fmi2String name, fmi2Status status,
                      const char *fmt, ...)
@@ -119,6 +123,12 @@ int uri_to_path(const char *uri, char *out, size_t n)
     }
     while (k > 1 && out[k - 1] == '/') k--;
     out[k] = '\0';
+#ifdef _WIN32
+    if (k > 2 && out[0] == '/' && out[2] == ':') { /* file:///C:/x -> C:/x */
+        memmove(out, out + 1, k);
+        k--;
+    }
+#endif
     return k ? 0 : -1;
 }
 
@@ -395,14 +405,27 @@ ShimInstance *broken_instance(fmi2String instanceName,
 int find_resources(const char *resource_uri, const char *marker, char *out, size_t n)
 {
     char self[PATH_MAX] = "", candidate[PATH_MAX];
-    Dl_info info;
     out[0] = '\0';
     if (resource_uri && uri_to_path(resource_uri, out, n) == 0 &&
         join(candidate, sizeof candidate, out, marker) == 0 && readable(candidate))
         return 0;
+#ifdef _WIN32
+    HMODULE module = NULL;
+    if (GetModuleHandleExA(GET_MODULE_HANDLE_EX_FLAG_FROM_ADDRESS |
+                               GET_MODULE_HANDLE_EX_FLAG_UNCHANGED_REFCOUNT,
+                           (LPCSTR)(void *)&find_resources, &module) &&
+        GetModuleFileNameA(module, self, sizeof self) < sizeof self) {
+        for (char *c = self; *c; c++)
+            if (*c == '\\') *c = '/';
+    }
+    int absolute = self[0] && self[1] == ':';
+#else
+    Dl_info info;
     if (dladdr((void *)&find_resources, &info) && info.dli_fname)
         copy_str(self, sizeof self, info.dli_fname);
-    if (self[0] == '/') { /* <root>/binaries/linux64/<id>.so */
+    int absolute = self[0] == '/';
+#endif
+    if (absolute) { /* <root>/binaries/<platform>/<id>.so */
         char root[PATH_MAX];
         copy_str(root, sizeof root, self);
         dirname_inplace(root);

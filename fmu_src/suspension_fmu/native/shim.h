@@ -18,7 +18,15 @@
 
 #include <stddef.h>
 
+#ifdef _WIN32
+/* win64 (mingw-w64): the exported FMI functions; printf-style checks of the C99 printf that
+   __USE_MINGW_ANSI_STDIO selects (%zu) */
+#define EXPORT __declspec(dllexport)
+#define PRINTF_LIKE(f, a) __attribute__((format(gnu_printf, f, a)))
+#else
 #define EXPORT __attribute__((visibility("default")))
+#define PRINTF_LIKE(f, a) __attribute__((format(printf, f, a)))
+#endif
 #define SHIM_MAGIC 0x53484d32u  /* "SHM2" */
 #define STATE_MAGIC 0x53544d31u /* "STM1" */
 #define GUID_MAX 256            /* longest GUID (bytes, with the NUL) fmu_interface.txt may hold */
@@ -172,7 +180,7 @@ void shim_free(void *p);
 const char *default_category(fmi2Status status);
 int category_enabled(const ShimInstance *s, const char *category);
 void host_log(const fmi2CallbackFunctions *cb, fmi2String name, fmi2Status status,
-              const char *fmt, ...) __attribute__((format(printf, 4, 5)));
+              const char *fmt, ...) PRINTF_LIKE(4, 5);
 int copy_str(char *dst, size_t n, const char *src);
 int join(char *dst, size_t n, const char *a, const char *b); /* dst := a + b; -1 if too long */
 int uri_to_path(const char *uri, char *out, size_t n);
@@ -182,7 +190,7 @@ void unregister_instance(ShimInstance *s);
 void free_categories(ShimInstance *s);
 void free_shim(ShimInstance *s);
 void shim_log(const ShimInstance *s, fmi2Status status, const char *fmt, ...)
-    __attribute__((format(printf, 3, 4)));
+    PRINTF_LIKE(3, 4);
 /* The first `limit` of `size` bytes as printable ASCII (\xNN escapes, "..." if cut): what a
    message may quote of the host's bytes. */
 void printable(char *out, size_t n, const char *bytes, size_t size, size_t limit);

@@ -250,3 +250,24 @@ def test_the_adapter_imports_no_pythonfmu():
     done = subprocess.run([sys.executable, "-c", code, str(ROOT / "fmu_src")], capture_output=True,
                           text=True, timeout=120)
     assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr
+
+
+def _glibc_versions(library):
+    dump = subprocess.run(["objdump", "-T", str(library)], capture_output=True, text=True, check=True).stdout
+    return {tuple(int(p) for p in v.split(".")) for v in re.findall(r"GLIBC_([0-9.]+)\)?\s", dump)}
+
+
+def test_the_shim_loads_on_glibc_2_17(fmus):
+    """A target older than the build machine (the build's glibc 2.36 moved dlopen & co. into
+    libc under version 2.34): the shim asks for no glibc symbol version newer than 2.17, and
+    names libdl and libpthread, where an old glibc keeps those symbols (shim.h)."""
+    for name in ("swing_arm", "hmmwv_front"):
+        fmu = fmus[name]
+        library = fmu.dir / "binaries" / "linux64" / f"{fmu.id}.so"
+        newest = max(_glibc_versions(library))
+        needed = set(re.findall(r"\(NEEDED\)\s+Shared library: \[(\S+)\]",
+                                subprocess.run(["readelf", "-d", str(library)], capture_output=True,
+                                               text=True, check=True).stdout))
+        print(f"\n{name}: newest glibc symbol version {'.'.join(map(str, newest))}, needs {sorted(needed)}")
+        assert newest <= (2, 17)
+        assert {"libdl.so.2", "libpthread.so.0", "libc.so.6"} <= needed

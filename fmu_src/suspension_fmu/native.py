@@ -88,7 +88,7 @@ REAL_BINARY_SUFFIX = "_pythonfmu"
 # drops the static symbol table; the build id is a hash of the contents.
 CFLAGS = ("-std=c11", "-O2", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra")
 LDFLAGS = ("-shared", "-s", "-Wl,-Bsymbolic", "-Wl,--hash-style=gnu", "-Wl,--build-id=sha1")
-LIBS = ("-ldl", "-lpthread")
+LIBS = ("-Wl,--no-as-needed", "-l:libdl.so.2", "-l:libpthread.so.0")  # shim.h pins glibc 2.2.5 symbol versions
 
 
 def find_compiler() -> str:

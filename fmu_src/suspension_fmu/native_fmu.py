@@ -62,7 +62,7 @@ DATA_FILE = "corner_fmu.bin"
 CFLAGS = ("-std=c11", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-DCORNER_API=",
           "-Wall", "-Wextra", "-fno-math-errno", "-s", "-Wl,-Bsymbolic", "-Wl,--hash-style=gnu",
           "-Wl,--build-id=sha1")
-LIBS = ("-lm", "-ldl", "-lpthread")
+LIBS = ("-lm", "-Wl,--no-as-needed", "-l:libdl.so.2", "-l:libpthread.so.0")  # shim.h: the old symbol versions are there
 # win64 with mingw-w64 (Debian's gcc-mingw-w64-x86-64), when it is installed: C99 printf (%zu),
 # the C runtime and winpthreads linked in (the DLL needs only KERNEL32 and msvcrt), no time stamp.
 WIN64_COMPILER = "x86_64-w64-mingw32-gcc"

@@ -28,7 +28,6 @@
 #ifndef _WIN32
 #include <fcntl.h>
 #include <sys/mman.h>
-#include <sys/stat.h>
 #include <unistd.h>
 #endif
 
@@ -104,11 +103,11 @@ static double *map_file(const char *path, long *bytes, char *err, size_t errn)
     void *p = NULL;
 #ifndef _WIN32
     int fd = open(path, O_RDONLY | O_CLOEXEC);
-    struct stat st;
-    if (fd >= 0 && fstat(fd, &st) == 0 && st.st_size > 0) {
-        p = mmap(NULL, (size_t)st.st_size, PROT_READ, MAP_PRIVATE, fd, 0);
+    off_t size = fd >= 0 ? lseek(fd, 0, SEEK_END) : -1; /* not fstat: glibc 2.33's symbol */
+    if (size > 0) {
+        p = mmap(NULL, (size_t)size, PROT_READ, MAP_PRIVATE, fd, 0);
         if (p == MAP_FAILED) p = NULL;
-        else *bytes = (long)st.st_size;
+        else *bytes = (long)size;
     }
     int e = errno;
     if (fd >= 0) close(fd);

@@ -18,6 +18,22 @@
 
 #include <stddef.h>
 
+#if defined(__linux__) && defined(__x86_64__)
+#include <features.h>
+#endif
+#if defined(__GLIBC__) && defined(__x86_64__)
+/* The oldest versions of the glibc symbols whose default version is newer (glibc 2.34 moved
+   them from libdl and libpthread into libc): a binary built here then loads on glibc 2.17
+   and later, not only on the build's. The binaries list libdl.so.2 and libpthread.so.0 as
+   needed (linked by file name: -ldl alone is an empty archive since 2.34), where old glibc
+   has these versions. */
+__asm__(".symver dladdr,dladdr@GLIBC_2.2.5");
+__asm__(".symver dlopen,dlopen@GLIBC_2.2.5");
+__asm__(".symver dlsym,dlsym@GLIBC_2.2.5");
+__asm__(".symver dlerror,dlerror@GLIBC_2.2.5");
+__asm__(".symver pthread_once,pthread_once@GLIBC_2.2.5");
+#endif
+
 #ifdef _WIN32
 /* win64 (mingw-w64): the exported FMI functions; printf-style checks of the C99 printf that
    __USE_MINGW_ANSI_STDIO selects (%zu) */

@@ -15,7 +15,10 @@ For each model and motion (`heave`, `6dof`, `steer`: benchmarks/bench_step.py's)
   one alone (ratio of wall times; 1.0 is perfect parallelism, 2.0 none).
 
 The Python-step FMU is the same build without the compiled step (build_fmu(compiled_step=False)):
-what every FMU was before it.
+what every FMU was before it. The `native` rows are the Python-free FMU (build_fmu(runtime=
+"native")): no core figures (its core is the compiled step), the FMU figures as for the others,
+and its first instantiate + initialize in a fresh process (tools/startup_time.py). Its floor, a
+C Reference FMU, is benchmarks/bench_cosim.py's (it needs the Reference FMUs' source).
 """
 
 import argparse
@@ -189,6 +192,15 @@ def fmu_work(fmu, opened):
     return make
 
 
+def startup_time(fmu):
+    """Seconds of the first instantiate + initialize, in a fresh process (tools/startup_time.py)."""
+    import subprocess
+    sys.path.insert(0, str(ROOT / "tools"))
+    import startup_time as tool
+    out = subprocess.run([sys.executable, "-c", tool.CHILD, str(fmu)], check=True, capture_output=True, text=True)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=1000)
@@ -204,6 +216,7 @@ def main():
             path = ROOT / "models" / f"{name}.toml"
             fmus[name, "C"] = build_fmu(path, tmp / "c", progress=lambda *a: None)
             fmus[name, "py"] = build_fmu(path, tmp / "py", progress=lambda *a: None, compiled_step=False)
+            fmus[name, "native"] = build_fmu(path, tmp / "n", progress=lambda *a: None, runtime="native")
         outputs = {name: sum(1 for v in fmpy.read_model_description(fmus[name, "C"]).modelVariables
                              if v.causality == "output") for name in args.models}
         empties = {k: build_empty_outputs(tmp, k) for k in sorted(set(outputs.values()))}
@@ -212,7 +225,7 @@ def main():
         print(f"\nempty pythonfmu FMU, master loop (doStep + getReal of 1): {e_loop * US:.1f} us/step")
         for k, v in e_sim.items():
             print(f"empty pythonfmu FMU with {k} outputs, simulate_fmu: {v * US:.1f} us/step")
-        header = (f"\n{'model':16} {'case':6} {'step':4} {'core adv':>9} {'core out':>9} "
+        header = (f"\n{'model':16} {'case':6} {'step':6} {'core adv':>9} {'core out':>9} "
                   f"{'simulate':>9} {'x empty-N':>9} {'loop 30':>8} {'x empty':>8} {'x realtime':>10}")
         print(header)
         print("-" * (len(header) - 1))
@@ -220,13 +233,17 @@ def main():
             model = load_model(ROOT / "models" / f"{name}.toml")
             cases = ["heave", "6dof"] + (["steer"] if model.steering else [])
             for case in cases:
-                for step, native in (("py", False), ("C", True)):
-                    advance, out = core_step(model, case, n, native)
+                for step, native in (("py", False), ("C", True), ("native", None)):
+                    if native is None:  # the Python-free FMU: no core of its own to time
+                        core_text = f"{'-':>9} {'-':>9}"
+                    else:
+                        advance, out = core_step(model, case, n, native)
+                        core_text = f"{advance * US:8.1f}u {out * US:8.1f}u"
                     with contextlib.redirect_stdout(io.StringIO()):  # fmpy prints "missing input" lines
                         sim = bench_step.simulate_figure(fmus[name, step], n, case)[0]
                     loop = master_loop(fmus[name, step], n, MASTER) if case == "heave" else None
                     loop_text = f"{loop * US:7.1f}u {loop / e_loop:8.2f}" if loop else f"{'':8} {'':8}"
-                    print(f"{name:16} {case:6} {step:4} {advance * US:8.1f}u {out * US:8.1f}u "
+                    print(f"{name:16} {case:6} {step:6} {core_text} "
                           f"{sim * US:8.1f}u {sim / e_sim[outputs[name]]:9.2f} {loop_text} "
                           f"{1e-3 / sim:10.1f}", flush=True)
         print("\nthe compiled step alone: 50 s of 1 ms internal steps in one call (chassis yawing at 0.3 rad/s, "
@@ -238,17 +255,23 @@ def main():
         for name in args.models:
             model = load_model(ROOT / "models" / f"{name}.toml")
             figures = []
-            for step, native in (("py", False), ("C", True)):
-                core_ratio = threaded(core_work(model, native), n)
+            for step, native in (("py", False), ("C", True), ("native", None)):
+                core_ratio = threaded(core_work(model, native), n) if native is not None else None
                 opened = []
                 fmu_ratio = threaded(fmu_work(fmus[name, step], opened), n)
                 for slave, folder in opened:
                     slave.terminate()
                     slave.freeInstance()
                     shutil.rmtree(folder, ignore_errors=True)
-                figures.append(f"{step}: core {core_ratio:.2f}, FMU loop {fmu_ratio:.2f}")
+                core_text = f"core {core_ratio:.2f}, " if core_ratio is not None else ""
+                figures.append(f"{step}: {core_text}FMU loop {fmu_ratio:.2f}")
             figures.append(f"kernel {threaded(kernel_work(model), n):.2f}")
             print(f"{name:16} " + "; ".join(figures), flush=True)
+        print("\nfirst instantiate + initialize in a fresh process (fmpy FMU2Slave; goal for native: below 50 ms)")
+        for name in args.models:
+            for step in ("C", "native"):
+                seconds = startup_time(fmus[name, step])
+                print(f"{name:16} {step:6} {seconds * 1e3:8.1f} ms", flush=True)
 
 
 if __name__ == "__main__":

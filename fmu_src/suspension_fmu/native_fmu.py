@@ -31,7 +31,6 @@ import importlib.metadata
 import math
 import os
 import shutil
-import struct
 import subprocess
 import tempfile
 from pathlib import Path
@@ -45,6 +44,7 @@ from suspension.model import load_model, mirror
 from suspension.tables import Nodes, Tables
 
 from . import interface, model_description, native, packaging
+from .build import CAPABILITIES, DEFAULT_EXPERIMENT  # the Python FMU's: the same capabilities
 from .fmi2slave import LOG_CATEGORIES
 
 NATIVE_DIR = Path(__file__).with_name("native")
@@ -69,15 +69,6 @@ WIN64_COMPILER = "x86_64-w64-mingw32-gcc"
 WIN64_CFLAGS = ("-std=c11", "-O2", "-shared", "-D__USE_MINGW_ANSI_STDIO=1", "-DCORNER_API=", "-Wall",
                 "-Wextra", "-fno-math-errno", "-s", "-static", "-Wl,--no-insert-timestamp")
 WIN64_LIBS = ("-lm", "-lpthread")
-CAPABILITIES = {
-    "canHandleVariableCommunicationStepSize": True,
-    "canGetAndSetFMUstate": True,
-    "canSerializeFMUstate": True,
-    "canInterpolateInputs": False,
-    "needsExecutionTool": False,
-    "canBeInstantiatedOnlyOncePerProcess": False,
-    "canNotUseMemoryManagementFunctions": True,  # it allocates with malloc, as the Python FMU's shim
-}
 
 
 def fixed_by_build(model):
@@ -251,7 +242,7 @@ def build(model_path, dist, progress=print, mirrored=False, nodes=None):
         xml = model_description.describe(
             spec, model_name=model.name, model_identifier=identifier,
             description=model.description + " (native runtime: no Python; hardpoints and masses "
-            "fixed at build)", guid=guid, default_experiment=_default_experiment(),
+            "fixed at build)", guid=guid, default_experiment=DEFAULT_EXPERIMENT,
             generation_tool="suspension-fmu build_fmu.py --runtime native",
             version=importlib.metadata.version("suspension-fmu"), capabilities=CAPABILITIES,
             log_categories=LOG_CATEGORIES)
@@ -262,14 +253,3 @@ def build(model_path, dist, progress=print, mirrored=False, nodes=None):
     progress(f"{model.name}: wrote {target}")
     return target
 
-
-def _default_experiment():
-    from .build import DEFAULT_EXPERIMENT
-    return DEFAULT_EXPERIMENT
-
-
-def read_data(path):
-    """The header and variable records of a corner_fmu.bin (for tests and tools)."""
-    raw = Path(path).read_bytes()
-    header = struct.unpack_from(f"<{F['F_HEADER']}d", raw)
-    return header

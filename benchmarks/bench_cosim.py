@@ -1,15 +1,20 @@
 """The corners against a floor of C FMUs, side by side in one run (issue 10's speed goals).
 
-    python benchmarks/bench_cosim.py [--steps N] [--seconds S] [--reference-src DIR]
+    python benchmarks/bench_cosim.py [--steps N] [--seconds S] [--reference-src DIR] [--wide N_PAR N_IN N_OUT]
 
 All figures come from one run on this machine: compare the ratios, not the absolute times.
-The floor is the Modelica Reference FMUs (VanDerPol, Feedthrough), compiled here by
-benchmarks/reference_fmus.py from a source folder given with --reference-src or
-REFERENCE_FMUS_SRC; without one the corners' figures are printed and the floor is skipped.
+The C floor of both goals is Wide: a C FMU of a Python-free corner's variable count (11
+parameters, 33 inputs, 95 outputs, 140 variables; --wide N_PAR N_IN N_OUT to change), written
+in the Modelica Reference FMUs' framework, whose every doStep updates all its outputs (see
+benchmarks/reference_fmus.py). Beside it, the Reference FMUs VanDerPol and Feedthrough (at
+most 15 variables: the floor before Wide). All are compiled by benchmarks/reference_fmus.py
+with the framework of a source folder given with --reference-src or REFERENCE_FMUS_SRC;
+without one the corners' figures are printed and the floor is skipped.
 
 - Master loop: fmpy's FMU2Slave, per 1 ms step doStep then getReal of what a vehicle master
-  reads (the corner's chassis resultant and wheel state, 30 values; of a Reference FMU its Real
-  variables, outputs first, at most 30). Best of three runs of --steps steps.
+  reads (the corner's chassis resultant and wheel state, 30 values; of Wide 30 of its outputs;
+  of a Reference FMU its Real variables, outputs first, at most 30, and again repeated up to 30).
+  Best of three runs of --steps steps.
 - Four corners in libcosim (libcosimpy, as fmu_src/vehicle/engines.py uses it): one execution,
   four slaves, 1 ms fixed step, --seconds of simulated time after the first step (in which
   libcosim initializes); a time-series observer on the values the master loop reads, so
@@ -24,9 +29,9 @@ hmmwv_rear left and mirrored), at rest at their ride height with a 10 mm road st
 (build_fmu(compiled_step=False)), the compiled step (the default build), and the Python-free
 native variant (build_fmu(runtime="native")) where the build offers it.
 
-Goals (issue 10): the master loop of the native variant within 3x the C Reference FMU; four
-corners in libcosim at 30x real time or within 2x of four C Reference FMUs, whichever is slower.
-The floor of both is the Reference FMU with the most variables (Feedthrough).
+Goals (issue 10): the master loop of the native variant within 3x the C floor; four corners in
+libcosim at 30x real time or within 2x of four C floor FMUs, whichever is slower. The floor of
+both is Wide (the ratios to Feedthrough, reading 30, are printed beside).
 """
 
 import argparse
@@ -64,6 +69,7 @@ VARIANTS = {"python step": {"compiled_step": False}, "compiled step": {},
 LOOP_CORNERS = ("fl", "rl")  # the master loop on one front and one rear corner (a mirror costs the same)
 GOAL_LOOP, GOAL_RTF, GOAL_COSIM = 3.0, 30.0, 2.0
 US = 1e6
+WIDE = reference_fmus.WIDE  # the C floor of both goals
 
 
 def quiet(*args):
@@ -231,23 +237,30 @@ def verdict(ok):
     return "met" if ok else "NOT met"
 
 
-def loop_table(rows, floors):
-    """rows: (label, fmu, values read, seconds per step); floors: the floor's (own reads, 30 reads)."""
-    print("\nmaster loop: fmpy FMU2Slave, doStep(1 ms) + getReal, per step (best of three); x floor: "
-          "against the floor reading its own Reals / reading 30 (its Reals repeated)")
-    print(f"{'FMU':40} {'vars':>5} {'reads':>5} {'us/step':>9} {'x floor':>13} {'x realtime':>10}")
+def loop_table(rows, bases):
+    """rows: (label, fmu, values read, seconds per step); bases: (name, seconds per step) the
+    rows are divided by: the floor first (Wide reading 30 outputs), then the largest Reference
+    FMU reading 30 (its Reals repeated)."""
+    names = " ".join(f"{'x ' + name:>13}" for name, _ in bases)
+    print("\nmaster loop: fmpy FMU2Slave, doStep(1 ms) + getReal, per step (best of three); "
+          + ", ".join(f"x {name}: against {what}" for name, what in
+                      zip([n for n, _ in bases], ["the floor reading 30 outputs",
+                                                  "it reading 30 (its Reals repeated)"])))
+    print(f"{'FMU':40} {'vars':>5} {'reads':>5} {'us/step':>9} {names} {'x realtime':>10}")
     for label, fmu, count, figure in rows:
-        ratio = f"{figure / floors[0]:6.1f} {figure / floors[1]:6.1f}" if floors else f"{'':13}"
+        ratio = " ".join(f"{figure / base:13.1f}" for _, base in bases)
         print(f"{label:40} {variable_count(fmu):5d} {count:5d} {figure * US:9.1f} {ratio} "
               f"{STEP / figure:10.1f}", flush=True)
 
 
-def cosim_row(label, figures, floor):
+def cosim_row(label, figures, bases):
+    """bases: (name, figures) the per-step time is divided by: the floor first."""
     if "error" in figures:
-        print(f"{label:34} failed: {figures['error']}")
+        print(f"{label:40} failed: {figures['error']}")
         return
-    ratio = f"{figures['per_step'] / floor['per_step']:8.1f}" if floor else f"{'':8}"
-    print(f"{label:34} {figures['rtf']:10.1f} {figures['per_step'] * US:12.1f} {ratio} "
+    ratio = " ".join(f"{figures['per_step'] / base['per_step']:13.1f}" if base else f"{'-':>13}"
+                     for _, base in bases)
+    print(f"{label:40} {figures['rtf']:10.1f} {figures['per_step'] * US:12.1f} {ratio} "
           f"{figures['first'] * 1e3:9.1f} {figures['setup']:8.2f}", flush=True)
     if figures["left"]:
         print(f"  (libcosim left {len(figures['left'])} folder(s) in its TMPDIR: removed)")
@@ -260,6 +273,10 @@ def main():
                         help="simulated seconds of each libcosim run (default 10)")
     parser.add_argument("--reference-src", metavar="DIR",
                         help=f"Reference-FMUs sources (default: ${reference_fmus.ENV})")
+    parser.add_argument("--wide", nargs=3, type=int, metavar=("N_PAR", "N_IN", "N_OUT"),
+                        default=reference_fmus.WIDE_SIZE,
+                        help=f"the floor {WIDE}'s parameters, inputs and outputs (default: "
+                             f"{' '.join(map(str, reference_fmus.WIDE_SIZE))}, a Python-free corner's)")
     parser.add_argument("--libcosim-child", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.libcosim_child:
@@ -267,7 +284,8 @@ def main():
 
     print(f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}; Python {sys.version.split()[0]}, "
           f"fmpy {fmpy.__version__}, libcosimpy {libcosimpy_version()}")
-    references = reference_fmus.build(reference_fmus.DEFAULT, args.reference_src)
+    wide = tuple(args.wide)
+    references = reference_fmus.build(reference_fmus.DEFAULT, args.reference_src, wide=wide)
     with tempfile.TemporaryDirectory(prefix="bench_cosim_") as tmp:
         tmp = pathlib.Path(tmp)
         vehicle, corners = build_corners(tmp)
@@ -278,59 +296,80 @@ def main():
         for variant, fmus in corners.items():
             if not isinstance(fmus, dict):
                 print(f"{variant} variant: not available ({fmus})")
+        counts = sorted(variable_count(f) for fmus in available.values() for f in fmus.values())
+        native = sorted(variable_count(f) for f in available.get("native", {}).values())
+        labels = {}
         if references is None:
             print(f"C floor skipped: no Reference-FMUs source folder; {reference_fmus.HOW}")
-            floor_name = None
+            small = None
         else:
-            floor_name = max(references, key=lambda n: variable_count(references[n]))
-            counts = sorted(variable_count(f) for fmus in available.values() for f in fmus.values())
-            print(f"C floor: the Reference FMU {floor_name} ({variable_count(references[floor_name])} "
-                  f"variables, the most of those built; the corners have {counts[0]}-{counts[-1]}), "
-                  f"built from {reference_fmus.source_folder(args.reference_src)}")
+            small = max((n for n in references if n != WIDE), key=lambda n: variable_count(references[n]))
+            print(f"C floor of both goals: {WIDE}, {wide[0]} parameters, {wide[1]} inputs, {wide[2]} outputs "
+                  f"({variable_count(references[WIDE])} variables; the corners have {counts[0]}-{counts[-1]}"
+                  + (f", the native ones {native[0]}-{native[-1]}" if native else "")
+                  + f"), C in the Reference FMUs' framework (generated by benchmarks/reference_fmus.py)")
+            print(f"beside it: the Reference FMUs " + ", ".join(
+                f"{n} ({variable_count(f)} variables)" for n, f in references.items() if n != WIDE)
+                + f", built from {reference_fmus.source_folder(args.reference_src)}")
+            labels[WIDE] = f"{WIDE} {'/'.join(map(str, wide))} (C, Ref.-FMU framework)"
 
-        rows = []
+        rows, loop_base = [], {}
         for name, fmu in (references or {}).items():
+            if name == WIDE:  # reads 30 of its outputs: the same getReal work as a corner
+                rows.append((labels[WIDE], fmu, len(reads(fmu)), master_loop(fmu, args.steps)))
+                loop_base[WIDE] = rows[-1][3]
+                continue
             rows.append((f"{name} (C Reference FMU)", fmu, len(reads(fmu)), master_loop(fmu, args.steps)))
             rows.append((f"{name}, its Reals repeated", fmu, len(MASTER), master_loop(fmu, args.steps, pad=True)))
+            if name == small:
+                loop_base[small] = rows[-1][3]
         with contextlib.redirect_stdout(io.StringIO()):  # pythonfmu FMUs may print on start-up
             rows += [(f"{name} {vehicle.corners[name].path.stem} {variant}", fmus[name], len(MASTER),
                       master_loop(fmus[name], args.steps))
                      for variant, fmus in available.items() for name in LOOP_CORNERS]
-        floors = [f for label, _, _, f in rows if floor_name and label.startswith(floor_name)] or None
-        loop_table(rows, floors)
+        loop_base = {n: loop_base[n] for n in sorted(loop_base, key=lambda n: n != WIDE)}  # the floor first
+        loop_table(rows, list(loop_base.items()))
 
         print(f"\nfour slaves in libcosim, 1 ms steps, {args.seconds:g} s after the first step "
-              f"(its libcosim initialization); per step: wall / (steps x 4)")
-        print(f"{'slaves':34} {'x realtime':>10} {'us/slave-step':>12} {'x floor':>8} "
-              f"{'first ms':>9} {'setup s':>8}")
-        cosim = {}
-        for name, fmu in (references or {}).items():
-            cosim[name] = libcosim([fmu] * 4, args.seconds, tmp)
-        floor = cosim.get(floor_name) if floor_name and "error" not in cosim[floor_name] else None
+              f"(its libcosim initialization); per step: wall / (steps x 4); x {WIDE}: against the floor")
+        cosim = {name: libcosim([fmu] * 4, args.seconds, tmp) for name, fmu in (references or {}).items()}
+        bases = [(name, cosim[name] if "error" not in cosim[name] else None) for name in loop_base]
+        floor = dict(bases).get(WIDE)
+        names = " ".join(f"{'x ' + name:>13}" for name, _ in bases)
+        print(f"{'slaves':40} {'x realtime':>10} {'us/slave-step':>12} {names} {'first ms':>9} {'setup s':>8}")
         for name in references or {}:
-            cosim_row(f"4 x {name} (C Reference FMU)", cosim[name], floor)
+            cosim_row(f"4 x {labels.get(name, f'{name} (C Reference FMU)')}", cosim[name], bases)
         for variant, fmus in available.items():
             cosim[variant] = libcosim([fmus[n] for n in CORNERS], args.seconds, tmp)
-            cosim_row(f"4 corners, {variant}", cosim[variant], floor)
+            cosim_row(f"4 corners, {variant}", cosim[variant], bases)
 
         print("\ngoals (issue 10)")
-        print(f"master loop within {GOAL_LOOP:g}x the C Reference FMU ({floor_name or 'floor'} reading its "
-              f"own Reals / reading 30):")
+        if WIDE in loop_base:
+            print(f"master loop within {GOAL_LOOP:g}x the C floor: {WIDE} ({variable_count(references[WIDE])} "
+                  f"variables) reading 30 outputs, {loop_base[WIDE] * US:.1f} us/step (beside it: {small} "
+                  f"reading 30, {loop_base[small] * US:.1f} us/step):")
+        else:
+            print(f"master loop within {GOAL_LOOP:g}x the C floor (not measured):")
         for variant in VARIANTS:
             if variant not in available:
                 print(f"  {variant:14} not available")
-            elif floors is None:
+            elif WIDE not in loop_base:
                 print(f"  {variant:14} floor not measured")
             else:
                 worst = max(f for label, _, _, f in rows if label.endswith(" " + variant))
-                own, same = worst / floors[0], worst / floors[1]
-                print(f"  {variant:14} {own:5.1f}x: {verdict(own <= GOAL_LOOP)} / {same:5.1f}x: "
-                      f"{verdict(same <= GOAL_LOOP)}" + ("  (the goal's variant)" if variant == "native" else ""))
+                ratio = worst / loop_base[WIDE]
+                print(f"  {variant:14} {ratio:5.1f}x {WIDE}: {verdict(ratio <= GOAL_LOOP)}  "
+                      f"({worst / loop_base[small]:.1f}x {small})"
+                      + ("  (the goal's variant)" if variant == "native" else ""))
         target = GOAL_RTF if floor is None else min(GOAL_RTF, floor["rtf"] / GOAL_COSIM)
         why = (f"{GOAL_RTF:g}x real time (floor not measured)" if floor is None else
                f"the slower of {GOAL_RTF:g}x real time and {GOAL_COSIM:g}x the floor's step "
                f"({floor['rtf'] / GOAL_COSIM:.1f}x real time)")
-        print(f"four corners in libcosim: at least {target:.1f}x real time, {why}:")
+        print(f"four corners in libcosim, the C floor 4 x {WIDE}"
+              + (f" ({floor['rtf']:.1f}x real time, {floor['per_step'] * US:.1f} us/slave-step)" if floor
+                 else " (not measured)")
+              + f": at least {target:.1f}x real time, {why}:")
+        small_figures = dict(bases).get(small)
         for variant in VARIANTS:
             if variant not in available:
                 print(f"  {variant:14} not available")
@@ -338,8 +377,12 @@ def main():
             figures = cosim[variant]
             if "error" not in figures:
                 extra = f", {figures['per_step'] / floor['per_step']:.1f}x the floor's step" if floor else ""
+                beside = (f"  ({figures['per_step'] / small_figures['per_step']:.1f}x {small}'s)"
+                          if small_figures else "")
                 print(f"  {variant:14} {figures['rtf']:6.1f}x real time{extra}: "
-                      f"{verdict(figures['rtf'] >= target)}")
+                      f"{verdict(figures['rtf'] >= target)}{beside}")
+            else:
+                print(f"  {variant:14} failed")
 
 
 if __name__ == "__main__":

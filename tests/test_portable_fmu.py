@@ -29,7 +29,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from conftest import MODEL_NAMES
+from conftest import MODEL_NAMES, ROOT
 from test_portable_core import oldest_python
 
 STOP_TIME = 0.3
@@ -271,3 +271,23 @@ def test_the_shim_loads_on_glibc_2_17(fmus):
         print(f"\n{name}: newest glibc symbol version {'.'.join(map(str, newest))}, needs {sorted(needed)}")
         assert newest <= (2, 17)
         assert {"libdl.so.2", "libpthread.so.0", "libc.so.6"} <= needed
+
+
+def test_the_build_takes_the_installed_pythonfmu_binaries_when_a_vendored_copy_shadows_it(tmp_path):
+    """A process that has run a pythonfmu-built FMU has that FMU's vendored pythonfmu (no
+    binaries) first on sys.path; building there must still find the installed binaries."""
+    shadow = tmp_path / "resources" / "pythonfmu"
+    (shadow / "resources" / "binaries" / "linux64").mkdir(parents=True)
+    (shadow / "__init__.py").write_text("")
+    code = textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {str(tmp_path / 'resources')!r})
+        import pythonfmu
+        assert pythonfmu.__file__.startswith({str(shadow)!r}), pythonfmu.__file__
+        from suspension_fmu.build import pythonfmu_binaries
+        print(pythonfmu_binaries()[0][1])
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=dict(os.environ, PYTHONPATH=str(ROOT / "fmu_src")))
+    assert out.returncode == 0, out.stderr
+    assert "site-packages" in out.stdout and str(shadow) not in out.stdout

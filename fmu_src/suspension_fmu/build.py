@@ -30,7 +30,6 @@ plus the shim's):
 
 import hashlib
 import importlib.metadata
-import importlib.util
 import json
 import shutil
 import tempfile
@@ -76,11 +75,14 @@ def pythonfmu_binaries():
 
     Raises RuntimeError if pythonfmu is not installed or lacks one of them.
     """
-    spec = importlib.util.find_spec("pythonfmu")
-    if spec is None or not spec.submodule_search_locations:
+    # The installed distribution's files, not whatever `pythonfmu` imports as: in a process that
+    # has run a pythonfmu-built FMU, that FMU's vendored copy (without binaries) is on sys.path.
+    try:
+        distribution = importlib.metadata.distribution("pythonfmu")
+    except importlib.metadata.PackageNotFoundError:
         raise RuntimeError("pythonfmu is not installed: the build takes the FMU's binaries from it "
-                           "(pip install pythonfmu)")
-    root = Path(list(spec.submodule_search_locations)[0]) / "resources" / "binaries"
+                           "(pip install pythonfmu)") from None
+    root = Path(distribution.locate_file("pythonfmu")) / "resources" / "binaries"
     found = []
     for platform, extension in PYTHONFMU_BINARIES:
         files = sorted((root / platform).glob(f"*{extension}"))

@@ -48,18 +48,19 @@ class Pair:
 
 
 def _build(model, mirrored, dist):
-    """Both FMUs of a model from one solution of its kinematic tables (in a worker process)."""
-    from suspension.mechanism import Mechanism
+    """Both FMUs of a model from one solution of its kinematic tables (in a worker process),
+    taken from the vehicle build's table cache when it holds them (./run vehicle fills it with
+    the HMMWV corners' before CI's tests; keyed by the model's content)."""
     from suspension.model import load_model, mirror
-    from suspension.tables import Nodes
     from suspension_fmu.build import build_fmu
+    from vehicle.build import corner_nodes
 
     path = MODELS / f"{model}.toml"
     data = load_model(path)
     if mirrored:
         data = mirror(data, name=f"{data.name}_right")
-    nodes = Nodes.solve(Mechanism(data))
     quiet = lambda *_: None  # noqa: E731
+    nodes = corner_nodes(data, ROOT / "dist" / "vehicle" / ".tables", progress=quiet)
     python = build_fmu(path, dist, progress=quiet, mirrored=mirrored, nodes=nodes)
     native = build_fmu(path, dist, progress=quiet, mirrored=mirrored, nodes=nodes, runtime="native")
     return str(python), str(native)

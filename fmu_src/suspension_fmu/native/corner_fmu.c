@@ -51,6 +51,7 @@ typedef struct Data {
     int no;
     double s_min, s_max, u_min, u_max, z_wc0, radius;
     int i_travel, i_equilibrium, i_max_step, i_external;
+    int nout, *out_vr, *out_k; /* the outputs: value reference, corner_outputs index */
 } Data;
 
 static pthread_mutex_t g_data_lock = PTHREAD_MUTEX_INITIALIZER;
@@ -202,6 +203,22 @@ static const Data *load_data(const char *resources, char *err, size_t errn)
         pthread_mutex_unlock(&g_data_lock);
         return NULL;
     }
+    d->out_vr = malloc((size_t)d->nv * sizeof(int));
+    d->out_k = malloc((size_t)d->nv * sizeof(int));
+    if (!d->out_vr || !d->out_k) {
+        snprintf(err, errn, "fmi2Instantiate: out of memory");
+        free(d->out_vr);
+        free(d->out_k);
+        unmap_file(blob, bytes);
+        free(d);
+        pthread_mutex_unlock(&g_data_lock);
+        return NULL;
+    }
+    for (int i = 0; i < d->nv; i++)
+        if ((int)VAR(d, i)[V_ROLE] == R_OUTPUT) {
+            d->out_vr[d->nout] = i;
+            d->out_k[d->nout++] = (int)VAR(d, i)[V_TARGET];
+        }
     d->next = g_data;
     g_data = d;
     pthread_mutex_unlock(&g_data_lock);
@@ -430,10 +447,7 @@ static int build(Corner *C, const double *values, double start_time, double *law
 static void outputs_into(const Corner *C, const double *out, double *values)
 {
     const Data *d = C->d;
-    for (int i = 0; i < d->nv; i++) {
-        const double *v = VAR(d, i);
-        if ((int)v[V_ROLE] == R_OUTPUT) values[i] = out[(size_t)v[V_TARGET]];
-    }
+    for (int j = 0; j < d->nout; j++) values[d->out_vr[j]] = out[d->out_k[j]];
 }
 
 static void reset_values(Corner *C)
@@ -612,23 +626,20 @@ static fmi2Status cf_SetReal(fmi2Component c, const fmi2ValueReference vr[], siz
         else
             tunables = 1;
     }
-    double *values = malloc((size_t)d->nv * sizeof(double));
-    if (!values) REFUSE("fmi2SetReal: out of memory");
-    memcpy(values, C->now.values, (size_t)d->nv * sizeof(double));
-    for (size_t k = 0; k < nvr; k++) values[vr[k]] = value[k];
-    double st[S_SIZE];
+    /* the new values are checked without a copy of them all (this runs every step): the
+       state with the given inputs over the held ones, the external-tyre flag as it would be */
+    double st[S_SIZE], external = C->now.values[d->i_external];
     memcpy(st, C->now.state, sizeof st);
+    if (!C->now.initialized) inputs_from_values(d, C->now.values, st);
+    for (size_t k = 0; k < nvr; k++) {
+        const double *v = VAR(d, vr[k]);
+        if ((int)v[V_ROLE] == R_INPUT) st[(size_t)v[V_TARGET]] = value[k];
+        if ((int)vr[k] == d->i_external) external = value[k];
+    }
     int bad = 0;
     if (C->now.initialized) {
-        if (inputs) { /* Corner.set_inputs: the given inputs over the held ones */
-            for (size_t k = 0; k < nvr; k++) {
-                const double *v = VAR(d, vr[k]);
-                if ((int)v[V_ROLE] == R_INPUT) st[(size_t)v[V_TARGET]] = value[k];
-            }
-            bad = check_inputs(C, C->laws, st, C->now.static_load, why, sizeof why);
-        }
-    } else if (values[d->i_external] < 0.5) { /* the road's reach from the build's data */
-        inputs_from_values(d, values, st);
+        if (inputs) bad = check_inputs(C, C->laws, st, C->now.static_load, why, sizeof why);
+    } else if (external < 0.5) { /* the road's reach from the build's data */
         bad = check_road(C, C->laws, st, d->blob[F_STATIC_DEFLECTION], 0, why, sizeof why);
     }
     if (bad) {
@@ -642,11 +653,9 @@ static fmi2Status cf_SetReal(fmi2Component c, const fmi2ValueReference vr[], siz
         }
         message(C, fmi2Error, "fmi2SetReal(%s): %s", names ? names : "...", why);
         free(names);
-        free(values);
         return fmi2Error;
     }
-    memcpy(C->now.values, values, (size_t)d->nv * sizeof(double));
-    free(values);
+    for (size_t k = 0; k < nvr; k++) C->now.values[vr[k]] = value[k];
     if (C->now.initialized) {
         memcpy(C->now.state, st, sizeof st);
         if (tunables) apply_laws(d, C->now.values, C->laws);
@@ -677,17 +686,18 @@ static fmi2Status cf_DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean
     /* Corner.advance(end) */
     double step = end - now, max_advance = d->blob[F_MAX_ADVANCE];
     double max_steps = d->blob[F_MAX_INTERNAL_STEPS];
-    char prefix[160];
-    snprintf(prefix, sizeof prefix, "fmi2DoStep: step from t = %.6g s by %.6g s refused: ", t, h);
+/* the Python FMU's "fmi2DoStep: step from ... refused: <the corner's message>" */
+#define REFUSE_STEP(fmt, ...)                                                                  \
+    REFUSE("fmi2DoStep: step from t = %.6g s by %.6g s refused: " fmt, t, h, __VA_ARGS__)
     if (!(step > 0.0 && isfinite(step)))
-        REFUSE("%scommunication step %s s: must be positive and finite", prefix, py_repr(step, a));
+        REFUSE_STEP("communication step %s s: must be positive and finite", py_repr(step, a));
     if (step > max_advance)
-        REFUSE("%scommunication step %.6g s: longer than the limit %g s", prefix, step, max_advance);
+        REFUSE_STEP("communication step %.6g s: longer than the limit %g s", step, max_advance);
     double n = fmax(1.0, ceil(step / C->max_step - 1e-9));
     if (n > max_steps)
-        REFUSE("%scommunication step %.6g s needs %.0f internal steps of at most %.6g s "
+        REFUSE_STEP("communication step %.6g s needs %.0f internal steps of at most %.6g s "
                "(solver.max_step), more than the bound %.0f: take a shorter communication step "
-               "(at most %.6g s) or a larger solver.max_step", prefix, step, n, C->max_step,
+               "(at most %.6g s) or a larger solver.max_step", step, n, C->max_step,
                max_steps, max_steps * C->max_step);
     double *e = C->err;
     int code = corner_advance(d->tables, C->laws, C->now.state, C->work, step, (int)n, e);
@@ -695,17 +705,18 @@ static fmi2Status cf_DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean
     case CORNER_OK:
         break;
     case CORNER_BEYOND_RACK:
-        REFUSE("%srack %+.6g m is beyond the rack range of the tables (%+.6g .. %+.6g m) at t = "
-               "%.6g s", prefix, e[0], d->u_min, d->u_max, now + e[1]);
+        REFUSE_STEP("rack %+.6g m is beyond the rack range of the tables (%+.6g .. %+.6g m) at t = "
+               "%.6g s", e[0], d->u_min, d->u_max, now + e[1]);
     case CORNER_BEYOND_TRAVEL:
-        REFUSE("%stravel %+.6g m is beyond the reach of the mechanism (%+.6g .. %+.6g m) at t = "
-               "%.6g s", prefix, e[0], d->s_min, d->s_max, now + e[1]);
+        REFUSE_STEP("travel %+.6g m is beyond the reach of the mechanism (%+.6g .. %+.6g m) at t = "
+               "%.6g s", e[0], d->s_min, d->s_max, now + e[1]);
     case CORNER_DIVERGED:
-        REFUSE("%sthe integration diverged (travel %s m at t = %.6g s): take a smaller "
-               "solver.max_step or smaller input rates", prefix, py_repr(e[0], a), now + e[1]);
+        REFUSE_STEP("the integration diverged (travel %s m at t = %.6g s): take a smaller "
+               "solver.max_step or smaller input rates", py_repr(e[0], a), now + e[1]);
     default:
-        REFUSE("%sthe corner's compiled step failed with status %d", prefix, code);
+        REFUSE_STEP("the corner's compiled step failed with status %d", code);
     }
+#undef REFUSE_STEP
     C->now.state[S_T] = end;
     C->fresh = 0;
     return fmi2OK;
@@ -820,12 +831,10 @@ static int saved_problem(const Data *d, const double *head, const double *st, co
     char where[32];
     for (int i = 0; i < d->nv; i++) {
         snprintf(where, sizeof where, "values[%d]", i);
-        if (check_value(d, i, values[i], where, (int)VAR(d, i)[V_CAUSALITY] != C_OUTPUT, why + 0,
-                        n)) {
-            char inner[TEXT_MAX];
-            snprintf(inner, sizeof inner, "%s", why);
+        char inner[TEXT_MAX - 64];
+        if (check_value(d, i, values[i], where, (int)VAR(d, i)[V_CAUSALITY] != C_OUTPUT, inner,
+                        sizeof inner))
             return snprintf(why, n, "%s: %s", fn, inner), -1;
-        }
     }
     if (head[Z_INITIALIZED] != 0.0 && !(d->s_min <= st[S_S] && st[S_S] <= d->s_max))
         return snprintf(why, n, "%s: travel %+.6g m is beyond the reach of the mechanism (%+.6g .. "

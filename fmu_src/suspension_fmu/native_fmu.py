@@ -14,7 +14,8 @@ fixed ones are left out and the rest numbered 0..N-1): masters couple by name.
 The FMU's files:
 
     modelDescription.xml                 model_description.describe, as the Python FMU's
-    binaries/linux64/<id>.so             corner_fmu.c + fmi2_calls.c + fmi2_common.c + corner_step.c
+    binaries/linux64/<id>.so             corner_native.c + corner_fmu.c + fmi2_calls.c + fmi2_common.c
+                                         + corner_step.c
     binaries/win64/<id>.dll              the same, cross-compiled with mingw-w64 when it is installed
     resources/corner_fmu.bin             the variables, tables and laws (native/corner_fmu.h)
     resources/fmu_interface.txt          GUID and variable count (native.fmu_interface)
@@ -49,8 +50,8 @@ from .fmi2slave import LOG_CATEGORIES
 
 NATIVE_DIR = Path(__file__).with_name("native")
 HEADER = NATIVE_DIR / "corner_fmu.h"
-SOURCES = (NATIVE_DIR / "corner_fmu.c", NATIVE_DIR / "fmi2_common.c", NATIVE_DIR / "fmi2_calls.c",
-           kernel.SOURCE)
+SOURCES = (NATIVE_DIR / "corner_native.c", NATIVE_DIR / "corner_fmu.c", NATIVE_DIR / "fmi2_common.c",
+           NATIVE_DIR / "fmi2_calls.c", kernel.SOURCE)
 HEADERS = (HEADER, NATIVE_DIR / "shim.h", NATIVE_DIR / "fmi2_abi.h", kernel.HEADER)
 _TEXT = HEADER.read_text()
 LAYOUT = kernel.read_enums(_TEXT)

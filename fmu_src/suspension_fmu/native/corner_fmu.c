@@ -34,14 +34,10 @@
 #define CORNER_MAGIC 0x434f524eu /* "CORN" */
 #define TEXT_MAX 4096
 
-RealApi real;
-
 /* ------------------------------------------------------------------------------------------ */
-/* The model file, loaded once per process and shared read-only by the instances               */
+/* The model's data (corner_fmu.h): variables, tables and laws, shared read-only by instances  */
 
-typedef struct Data {
-    struct Data *next;
-    char path[PATH_MAX];
+struct CornerData {
     double *blob;
     const char *text;
     size_t text_size;
@@ -52,10 +48,8 @@ typedef struct Data {
     double s_min, s_max, u_min, u_max, z_wc0, radius;
     int i_travel, i_equilibrium, i_max_step, i_external;
     int nout, *out_vr, *out_k; /* the outputs: value reference, corner_outputs index */
-} Data;
-
-static pthread_mutex_t g_data_lock = PTHREAD_MUTEX_INITIALIZER;
-static Data *g_data;
+};
+typedef struct CornerData Data;
 
 static const char *text_at(const Data *d, double offset)
 {
@@ -65,7 +59,7 @@ static const char *text_at(const Data *d, double offset)
 
 #define VAR(d, i) ((d)->vars + (size_t)(i) * V_SIZE)
 
-static int data_problem(const Data *d, const double *b, size_t n, char *err, size_t errn)
+static int data_problem(const double *b, size_t n, const double *tables, char *err, size_t errn)
 {
     if (n < F_HEADER || b[F_MAGIC] != CORNER_FMU_MAGIC)
         return snprintf(err, errn, "not a corner FMU data file (no magic number)"), -1;
@@ -75,17 +69,16 @@ static int data_problem(const Data *d, const double *b, size_t n, char *err, siz
     double size = b[F_SIZE], nv = b[F_NV];
     if (!(size >= F_HEADER && size <= (double)n) || !(nv >= 1 && nv < 1e6) ||
         !(b[F_OFF_VARS] >= F_HEADER && b[F_OFF_VARS] + nv * V_SIZE <= size) ||
-        !(b[F_OFF_TABLES] >= F_HEADER && b[F_OFF_TABLES] < size) ||
+        !(tables || (b[F_OFF_TABLES] >= F_HEADER && b[F_OFF_TABLES] < size)) ||
         !(b[F_OFF_LAWS] >= F_HEADER && b[F_OFF_LAWS] + b[F_LAWS_SIZE] <= size))
         return snprintf(err, errn, "its offsets point outside the file"), -1;
-    const double *tab = b + (size_t)b[F_OFF_TABLES];
-    if (!(tab[T_SIZE] >= T_HEADER && b[F_OFF_TABLES] + tab[T_SIZE] <= size))
+    const double *tab = tables ? tables : b + (size_t)b[F_OFF_TABLES];
+    if (!tables && !(tab[T_SIZE] >= T_HEADER && b[F_OFF_TABLES] + tab[T_SIZE] <= size))
         return snprintf(err, errn, "the tables block does not fit in the file"), -1;
     double e[4];
     int code = corner_check_layout(tab, b + (size_t)b[F_OFF_LAWS], e);
     if (code)
         return snprintf(err, errn, "the compiled step refuses its tables or laws (check %g)", e[0]), -1;
-    (void)d;
     return 0;
 }
 
@@ -96,88 +89,22 @@ static int role_index(const Data *d, int role)
     return -1;
 }
 
-/* The file's bytes, mapped read-only (the tables are tens of MB: mapped, an instance touches
-   only the pages of the travel it visits, so start-up does not read them all); NULL and err
-   if it cannot be had. Without mmap (win64) it is read into memory. */
-static double *map_file(const char *path, long *bytes, char *err, size_t errn)
+/* Fills `d` from `blob` (`bytes` long: the doubles, then the text). The tables are the blob's,
+   or `tables` when it is given: the Python FMU hands its slave's own tables block over (its
+   image has F_OFF_TABLES 0). 0, or -1 and why. */
+static int data_init(Data *d, double *blob, size_t bytes, const double *tables, char *err,
+                     size_t errn)
 {
-    void *p = NULL;
-#ifndef _WIN32
-    int fd = open(path, O_RDONLY | O_CLOEXEC);
-    off_t size = fd >= 0 ? lseek(fd, 0, SEEK_END) : -1; /* not fstat: glibc 2.33's symbol */
-    if (size > 0) {
-        p = mmap(NULL, (size_t)size, PROT_READ, MAP_PRIVATE, fd, 0);
-        if (p == MAP_FAILED) p = NULL;
-        else *bytes = (long)size;
-    }
-    int e = errno;
-    if (fd >= 0) close(fd);
-    if (!p)
-        snprintf(err, errn, "fmi2Instantiate: cannot read %s (%s): the FMU is incomplete, "
-                 "rebuild it with build_fmu.py --runtime native", path, strerror(e));
-#else
-    FILE *f = fopen(path, "rb");
-    if (f && fseek(f, 0, SEEK_END) == 0 && (*bytes = ftell(f)) > 0 && fseek(f, 0, SEEK_SET) == 0 &&
-        (p = malloc((size_t)*bytes)) && fread(p, 1, (size_t)*bytes, f) != (size_t)*bytes) {
-        free(p);
-        p = NULL;
-    }
-    if (!p)
-        snprintf(err, errn, "fmi2Instantiate: cannot read %s (%s): the FMU is incomplete, "
-                 "rebuild it with build_fmu.py --runtime native", path, f ? "short read" : strerror(errno));
-    if (f) fclose(f);
-#endif
-    return (double *)p;
-}
-
-static void unmap_file(double *blob, long bytes)
-{
-#ifndef _WIN32
-    munmap(blob, (size_t)bytes);
-#else
-    (void)bytes;
-    free(blob);
-#endif
-}
-
-/* The data of the FMU whose resources folder is `resources`; NULL and err if it cannot be read. */
-static const Data *load_data(const char *resources, char *err, size_t errn)
-{
-    char path[PATH_MAX];
-    if (join(path, sizeof path, resources, "/" CORNER_FMU_FILE))
-        return snprintf(err, errn, "the resources path is too long"), NULL;
-    pthread_mutex_lock(&g_data_lock);
-    Data *d = g_data;
-    while (d && strcmp(d->path, path)) d = d->next;
-    if (d) {
-        pthread_mutex_unlock(&g_data_lock);
-        return d;
-    }
-    long bytes = -1;
-    double *blob = map_file(path, &bytes, err, errn);
-    if (!blob) {
-        pthread_mutex_unlock(&g_data_lock);
-        return NULL;
-    }
-    d = calloc(1, sizeof *d);
-    size_t n = (size_t)bytes / sizeof(double);
-    char why[512];
-    if (!d || data_problem(d, blob, n, why, sizeof why) ||
-        (double)bytes != blob[F_SIZE] * sizeof(double) + blob[F_TEXT_SIZE]) {
-        snprintf(err, errn, "fmi2Instantiate: %s: %s", path,
-                 !d ? "out of memory" : (why[0] ? why : "its size disagrees with its header"));
-        unmap_file(blob, bytes);
-        free(d);
-        pthread_mutex_unlock(&g_data_lock);
-        return NULL;
-    }
-    copy_str(d->path, sizeof d->path, path);
+    size_t n = bytes / sizeof(double);
+    if (data_problem(blob, n, tables, err, errn)) return -1;
+    if ((double)bytes != blob[F_SIZE] * sizeof(double) + blob[F_TEXT_SIZE])
+        return snprintf(err, errn, "its size disagrees with its header"), -1;
     d->blob = blob;
     d->text = (const char *)(blob + (size_t)blob[F_SIZE]);
     d->text_size = (size_t)blob[F_TEXT_SIZE];
     d->nv = (int)blob[F_NV];
     d->vars = blob + (size_t)blob[F_OFF_VARS];
-    d->tables = blob + (size_t)blob[F_OFF_TABLES];
+    d->tables = tables ? tables : blob + (size_t)blob[F_OFF_TABLES];
     d->laws0 = blob + (size_t)blob[F_OFF_LAWS];
     d->nlaws = (int)blob[F_LAWS_SIZE];
     const double *t = d->tables;
@@ -195,36 +122,46 @@ static const Data *load_data(const char *resources, char *err, size_t errn)
     d->i_max_step = role_index(d, R_MAX_STEP);
     d->i_external = role_index(d, R_TYRE_EXTERNAL);
     if (d->i_travel < 0 || d->i_equilibrium < 0 || d->i_max_step < 0 || d->i_external < 0 ||
-        d->text_size == 0 || d->text[d->text_size - 1] != '\0') {
-        snprintf(err, errn, "fmi2Instantiate: %s lacks initial.travel, initial.equilibrium, "
-                 "solver.max_step or tyre.external, or its text is cut", path);
-        unmap_file(blob, bytes);
-        free(d);
-        pthread_mutex_unlock(&g_data_lock);
-        return NULL;
-    }
+        d->text_size == 0 || d->text[d->text_size - 1] != '\0')
+        return snprintf(err, errn, "it lacks initial.travel, initial.equilibrium, "
+                        "solver.max_step or tyre.external, or its text is cut"), -1;
     d->out_vr = malloc((size_t)d->nv * sizeof(int));
     d->out_k = malloc((size_t)d->nv * sizeof(int));
     if (!d->out_vr || !d->out_k) {
-        snprintf(err, errn, "fmi2Instantiate: out of memory");
         free(d->out_vr);
         free(d->out_k);
-        unmap_file(blob, bytes);
-        free(d);
-        pthread_mutex_unlock(&g_data_lock);
-        return NULL;
+        return snprintf(err, errn, "out of memory"), -1;
     }
+    d->nout = 0;
     for (int i = 0; i < d->nv; i++)
         if ((int)VAR(d, i)[V_ROLE] == R_OUTPUT) {
             d->out_vr[d->nout] = i;
             d->out_k[d->nout++] = (int)VAR(d, i)[V_TARGET];
         }
-    d->next = g_data;
-    g_data = d;
-    pthread_mutex_unlock(&g_data_lock);
+    return 0;
+}
+
+CornerData *corner_data_new(double *blob, size_t bytes, const double *tables, char *err,
+                            size_t errn)
+{
+    Data *d = calloc(1, sizeof *d);
+    if (!d) return snprintf(err, errn, "out of memory"), NULL;
+    if (data_init(d, blob, bytes, tables, err, errn)) {
+        free(d);
+        return NULL;
+    }
     return d;
 }
 
+int corner_data_variables(const CornerData *d) { return d->nv; }
+
+void corner_data_free(CornerData *d)
+{
+    if (!d) return;
+    free(d->out_vr);
+    free(d->out_k);
+    free(d);
+}
 /* ------------------------------------------------------------------------------------------ */
 /* An instance                                                                                  */
 
@@ -237,7 +174,7 @@ typedef struct {
     double ride_height, static_load;
 } Saved;
 
-typedef struct {
+struct CornerModel {
     unsigned magic;
     const Data *d;
     fmi2CallbackFunctions cb; /* the shim's (fmi2_common.c) */
@@ -247,7 +184,8 @@ typedef struct {
     double err[4];
     double max_step;
     int fresh;
-} Corner;
+};
+typedef struct CornerModel Corner;
 
 static Corner *corner_of(fmi2Component c) { return (Corner *)c; }
 
@@ -466,7 +404,7 @@ static void reset_values(Corner *C)
     C->fresh = 0;
 }
 
-static void free_corner(Corner *C)
+void corner_model_free(CornerModel *C)
 {
     if (!C) return;
     free(C->now.values);
@@ -479,7 +417,8 @@ static void free_corner(Corner *C)
     free(C);
 }
 
-static Corner *new_corner(const Data *d, const char *name, const fmi2CallbackFunctions *cb)
+CornerModel *corner_model_new(const CornerData *d, const char *name,
+                              const fmi2CallbackFunctions *cb)
 {
     Corner *C = calloc(1, sizeof *C);
     if (!C) return NULL;
@@ -493,7 +432,7 @@ static Corner *new_corner(const Data *d, const char *name, const fmi2CallbackFun
     C->work = calloc(d->work_size, sizeof(double));
     C->out = calloc((size_t)d->no, sizeof(double));
     if (!C->name || !C->now.values || !C->laws || !C->scratch_laws || !C->work || !C->out) {
-        free_corner(C);
+        corner_model_free(C);
         return NULL;
     }
     reset_values(C);
@@ -503,7 +442,7 @@ static Corner *new_corner(const Data *d, const char *name, const fmi2CallbackFun
 /* ------------------------------------------------------------------------------------------ */
 /* The FMI calls (reached through fmi2_calls.c, which has checked the state and the arguments) */
 
-static void cf_FreeInstance(fmi2Component c) { free_corner(corner_of(c)); }
+static void cf_FreeInstance(fmi2Component c) { corner_model_free(corner_of(c)); }
 
 static fmi2Status cf_SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
                                      fmi2Real tolerance, fmi2Real startTime,
@@ -578,7 +517,7 @@ static fmi2Status refresh(Corner *C)
     return fmi2OK;
 }
 
-static fmi2Status cf_GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+fmi2Status cf_GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                              fmi2Real value[])
 {
     Corner *C = corner_of(c);
@@ -604,7 +543,7 @@ static fmi2Status cf_GetReal(fmi2Component c, const fmi2ValueReference vr[], siz
     return fmi2OK;
 }
 
-static fmi2Status cf_SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+fmi2Status cf_SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                              const fmi2Real value[])
 {
     Corner *C = corner_of(c);
@@ -664,7 +603,7 @@ static fmi2Status cf_SetReal(fmi2Component c, const fmi2ValueReference vr[], siz
     return fmi2OK;
 }
 
-static fmi2Status cf_DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior)
+fmi2Status cf_DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior)
 {
     (void)noSetPrior;
     Corner *C = corner_of(c);
@@ -776,6 +715,40 @@ static fmi2Status cf_FreeFMUstate(fmi2Component c, fmi2FMUstate *state)
 
 static size_t saved_size(const Data *d) { return (Z_HEADER + S_SIZE + (size_t)d->nv) * sizeof(double); }
 
+/* `z` as the doubles of corner_saved, into `bytes` (saved_size, any alignment). */
+static void saved_write(const Data *d, const Saved *z, void *bytes)
+{
+    double head[Z_HEADER] = {0.0};
+    head[Z_MAGIC] = CORNER_STATE_MAGIC;
+    head[Z_VERSION] = CORNER_STATE_VERSION;
+    head[Z_NV] = d->nv;
+    head[Z_NS] = S_SIZE;
+    head[Z_START_TIME] = z->start_time;
+    head[Z_HAS_STOP] = z->has_stop;
+    head[Z_STOP_TIME] = z->stop_time;
+    head[Z_INITIALIZED] = z->initialized;
+    head[Z_RIDE_HEIGHT] = z->ride_height;
+    head[Z_STATIC_LOAD] = z->static_load;
+    char *out = bytes;
+    memcpy(out, head, sizeof head);
+    memcpy(out + sizeof head, z->state, sizeof z->state);
+    memcpy(out + sizeof head + sizeof z->state, z->values, (size_t)d->nv * sizeof(double));
+}
+
+/* The inverse of saved_write (`buf` aligned, checked by saved_problem or trusted). */
+static void saved_read(const Data *d, Saved *z, const double *buf)
+{
+    const double *head = buf, *st = buf + Z_HEADER, *values = st + S_SIZE;
+    memcpy(z->state, st, sizeof z->state);
+    memcpy(z->values, values, (size_t)d->nv * sizeof(double));
+    z->start_time = head[Z_START_TIME];
+    z->has_stop = head[Z_HAS_STOP] != 0.0;
+    z->stop_time = head[Z_STOP_TIME];
+    z->initialized = head[Z_INITIALIZED] != 0.0;
+    z->ride_height = head[Z_RIDE_HEIGHT];
+    z->static_load = head[Z_STATIC_LOAD];
+}
+
 static fmi2Status cf_SerializedFMUstateSize(fmi2Component c, fmi2FMUstate state, size_t *size)
 {
     (void)state;
@@ -790,20 +763,7 @@ static fmi2Status cf_SerializeFMUstate(fmi2Component c, fmi2FMUstate state, fmi2
     const Data *d = C->d;
     const Saved *z = (const Saved *)state;
     if (size < saved_size(d)) REFUSE("fmi2SerializeFMUstate: size %zu is too small", size);
-    double head[Z_HEADER] = {0.0};
-    head[Z_MAGIC] = CORNER_STATE_MAGIC;
-    head[Z_VERSION] = CORNER_STATE_VERSION;
-    head[Z_NV] = d->nv;
-    head[Z_NS] = S_SIZE;
-    head[Z_START_TIME] = z->start_time;
-    head[Z_HAS_STOP] = z->has_stop;
-    head[Z_STOP_TIME] = z->stop_time;
-    head[Z_INITIALIZED] = z->initialized;
-    head[Z_RIDE_HEIGHT] = z->ride_height;
-    head[Z_STATIC_LOAD] = z->static_load;
-    memcpy(bytes, head, sizeof head);
-    memcpy(bytes + sizeof head, z->state, sizeof z->state);
-    memcpy(bytes + sizeof head + sizeof z->state, z->values, (size_t)d->nv * sizeof(double));
+    saved_write(d, z, bytes);
     return fmi2OK;
 }
 
@@ -864,14 +824,7 @@ static fmi2Status cf_DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[]
         free(buf);
         REFUSE("fmi2DeSerializeFMUstate: out of memory");
     }
-    memcpy(z->state, st, sizeof z->state);
-    memcpy(z->values, values, (size_t)d->nv * sizeof(double));
-    z->start_time = head[Z_START_TIME];
-    z->has_stop = head[Z_HAS_STOP] != 0.0;
-    z->stop_time = head[Z_STOP_TIME];
-    z->initialized = head[Z_INITIALIZED] != 0.0;
-    z->ride_height = head[Z_RIDE_HEIGHT];
-    z->static_load = head[Z_STATIC_LOAD];
+    saved_read(d, z, buf);
     free(buf);
     *state = z;
     return fmi2OK;
@@ -888,7 +841,7 @@ static fmi2Status cf_GetStatus(fmi2Component c, const fmi2StatusKind kind, fmi2S
     return fmi2Discard;
 }
 
-static fmi2Status cf_GetRealStatus(fmi2Component c, const fmi2StatusKind kind, fmi2Real *value)
+fmi2Status cf_GetRealStatus(fmi2Component c, const fmi2StatusKind kind, fmi2Real *value)
 {
     Corner *C = corner_of(c);
     if (kind == fmi2LastSuccessfulTime) {
@@ -914,68 +867,50 @@ NO_STATUS(GetStringStatus, fmi2String)
 
 /* ------------------------------------------------------------------------------------------ */
 
-static void set_real_api(void)
+/* ------------------------------------------------------------------------------------------ */
+/* The Python FMU's hot path (python_hot.c): the instance's state in and out of the slave's     */
+/* exchange block, laid out as a serialized state (corner_saved).                               */
+
+void corner_model_load(CornerModel *C, const double *exchange)
 {
-    real.FreeInstance = cf_FreeInstance;
-    real.SetupExperiment = cf_SetupExperiment;
-    real.EnterInitializationMode = cf_EnterInitializationMode;
-    real.ExitInitializationMode = cf_ExitInitializationMode;
-    real.Terminate = cf_Terminate;
-    real.Reset = cf_Reset;
-    real.GetReal = cf_GetReal;
-    real.SetReal = cf_SetReal;
-    real.GetFMUstate = cf_GetFMUstate;
-    real.SetFMUstate = cf_SetFMUstate;
-    real.FreeFMUstate = cf_FreeFMUstate;
-    real.SerializedFMUstateSize = cf_SerializedFMUstateSize;
-    real.SerializeFMUstate = cf_SerializeFMUstate;
-    real.DeSerializeFMUstate = cf_DeSerializeFMUstate;
-    real.DoStep = cf_DoStep;
-    real.GetStatus = cf_GetStatus;
-    real.GetRealStatus = cf_GetRealStatus;
-    real.GetIntegerStatus = cf_GetIntegerStatus;
-    real.GetBooleanStatus = cf_GetBooleanStatus;
-    real.GetStringStatus = cf_GetStringStatus;
-    real.StateRefused = NULL;
+    saved_read(C->d, &C->now, exchange);
+    apply_laws(C->d, C->now.values, C->laws);
+    C->max_step = C->now.values[C->d->i_max_step];
+    C->fresh = 0;
 }
 
-static pthread_once_t g_api_once = PTHREAD_ONCE_INIT;
+void corner_model_store(const CornerModel *C, double *exchange) { saved_write(C->d, &C->now, exchange); }
 
-EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
-                                     fmi2String fmuGUID, fmi2String fmuResourceLocation,
-                                     const fmi2CallbackFunctions *functions, fmi2Boolean visible,
-                                     fmi2Boolean loggingOn)
+int corner_model_all_inputs(const CornerModel *C, const fmi2ValueReference vr[], size_t nvr)
 {
-    (void)visible;
-    char resources[PATH_MAX], err[2 * TEXT_MAX];
-    Interface I;
-    if (!functions || !functions->logger) return NULL; /* no way to say why */
-    pthread_once(&g_api_once, set_real_api);
-    find_resources(fmuResourceLocation, "/" INTERFACE_FILE_NAME, resources, sizeof resources);
-    if (check_instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, resources, &I, err,
-                          sizeof err)) {
-        host_log(functions, instanceName, fmi2Error, "%s", err);
-        return NULL; /* the master's mistake, or an incomplete FMU */
-    }
-    const Data *d = load_data(resources, err, sizeof err);
-    if (!d) {
-        host_log(functions, instanceName, fmi2Error, "%s", err);
-        return NULL;
-    }
-    if ((size_t)d->nv != I.real_variables) {
-        host_log(functions, instanceName, fmi2Error, "fmi2Instantiate: %.1000s/" INTERFACE_FILE_NAME
-                 " declares %zu Real variables, " CORNER_FMU_FILE " has %d: the FMU is "
-                 "inconsistent, rebuild it", resources, I.real_variables, d->nv);
-        return NULL;
-    }
-    ShimInstance *s = new_instance(instanceName, functions, loggingOn, &I);
-    if (!s) return NULL;
-    Corner *C = new_corner(d, instanceName, &s->to_real);
-    if (!C) {
-        free_shim(s);
-        return NULL;
-    }
-    s->real = C;
-    register_instance(s);
-    return s;
+    for (size_t k = 0; k < nvr; k++)
+        if ((int)VAR(C->d, vr[k])[V_CAUSALITY] != C_INPUT) return 0;
+    return 1;
 }
+
+/* The native FMU's model side (corner_native.c installs it as `real`). */
+void corner_real_api(RealApi *r)
+{
+    r->FreeInstance = cf_FreeInstance;
+    r->SetupExperiment = cf_SetupExperiment;
+    r->EnterInitializationMode = cf_EnterInitializationMode;
+    r->ExitInitializationMode = cf_ExitInitializationMode;
+    r->Terminate = cf_Terminate;
+    r->Reset = cf_Reset;
+    r->GetReal = cf_GetReal;
+    r->SetReal = cf_SetReal;
+    r->GetFMUstate = cf_GetFMUstate;
+    r->SetFMUstate = cf_SetFMUstate;
+    r->FreeFMUstate = cf_FreeFMUstate;
+    r->SerializedFMUstateSize = cf_SerializedFMUstateSize;
+    r->SerializeFMUstate = cf_SerializeFMUstate;
+    r->DeSerializeFMUstate = cf_DeSerializeFMUstate;
+    r->DoStep = cf_DoStep;
+    r->GetStatus = cf_GetStatus;
+    r->GetRealStatus = cf_GetRealStatus;
+    r->GetIntegerStatus = cf_GetIntegerStatus;
+    r->GetBooleanStatus = cf_GetBooleanStatus;
+    r->GetStringStatus = cf_GetStringStatus;
+    r->StateRefused = NULL;
+}
+

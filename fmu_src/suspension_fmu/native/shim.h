@@ -211,4 +211,32 @@ void shim_log(const ShimInstance *s, fmi2Status status, const char *fmt, ...)
    message may quote of the host's bytes. */
 void printable(char *out, size_t n, const char *bytes, size_t size, size_t limit);
 
+/* ------------------------------------------------------------------------------------------ */
+/* corner_fmu.c: the compiled corner's model side (the native FMU's, and the Python FMU's hot   */
+/* path once its slave has handed the corner over: python_hot.c)                              */
+
+typedef struct CornerData CornerData;   /* variables, tables, laws (corner_fmu.h) */
+typedef struct CornerModel CornerModel; /* one instance's whole state */
+/* The data in `blob` (`bytes`: corner_fmu.h's doubles then the text; kept, not copied), its
+   tables the blob's or `tables`; NULL and why if it is not a corner's. */
+CornerData *corner_data_new(double *blob, size_t bytes, const double *tables, char *err,
+                            size_t errn);
+int corner_data_variables(const CornerData *d);
+void corner_data_free(CornerData *d); /* not the blob */
+/* An instance at the start values, logging through `cb`; NULL if out of memory. */
+CornerModel *corner_model_new(const CornerData *d, const char *name,
+                              const fmi2CallbackFunctions *cb);
+void corner_model_free(CornerModel *C);
+/* The instance's whole state from / into `exchange`, laid out as corner_saved. */
+void corner_model_load(CornerModel *C, const double *exchange);
+void corner_model_store(const CornerModel *C, double *exchange);
+int corner_model_all_inputs(const CornerModel *C, const fmi2ValueReference vr[], size_t nvr);
+/* The FMI calls on a CornerModel (fmi2_calls.c has checked the state and the arguments). */
+fmi2Status cf_GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]);
+fmi2Status cf_SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                      const fmi2Real value[]);
+fmi2Status cf_DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior);
+fmi2Status cf_GetRealStatus(fmi2Component c, const fmi2StatusKind kind, fmi2Real *value);
+void corner_real_api(RealApi *r);
+
 #endif /* SUSPENSION_FMU_SHIM_H */

@@ -21,7 +21,8 @@ plus the shim's):
     resources/<id>_<tag>.py                   the generated slave script (SCRIPT)
     resources/suspension_<tag>/               the dynamics core, with its compiled step
                                               (_corner_step.so, linux64; suspension/kernel.py)
-    resources/suspension_fmu_<tag>/           the adapter (ADAPTER_FILES)
+    resources/suspension_fmu_<tag>/           the adapter (ADAPTER_FILES), with native/corner_fmu.h:
+                                              the layout of the corner it hands to the shim
     resources/model.json, model.toml          the model file: parsed (read at run time), as written
     resources/variant.json, tables.npz        mirroring, the kinematic tables
     resources/requirements.txt                RUN_TIME_REQUIREMENTS
@@ -42,10 +43,11 @@ from suspension.mechanism import Mechanism, check_mechanism
 from suspension.model import load_model, mirror, model_to_json
 from suspension.tables import Nodes, Tables
 
-from . import interface, model_description, native, packaging
+from . import hot, interface, model_description, native, packaging
 from .fmi2slave import LOG_CATEGORIES
 
-ADAPTER_FILES = ("__init__.py", "fmi2slave.py", "guards.py", "slave.py", "interface.py", "variables.py")
+ADAPTER_FILES = ("__init__.py", "fmi2slave.py", "guards.py", "slave.py", "interface.py", "variables.py",
+                 "hot.py")
 DEFAULT_EXPERIMENT = {"startTime": 0.0, "stopTime": 1.0, "stepSize": 1e-3, "tolerance": 1e-6}
 CAPABILITIES = {
     "canHandleVariableCommunicationStepSize": True,
@@ -181,6 +183,8 @@ def build_fmu(model_path, dist, progress=print, mirrored=False, nodes=None, comp
         _copy_package(CORE_DIR, resources / core_name, [p.name for p in CORE_DIR.glob("*.py")])
         _copy_compiled_step(resources / core_name, progress, model.name, compiled_step)
         _copy_package(ADAPTER_DIR, resources / adapter_name, ADAPTER_FILES)
+        (resources / adapter_name / "native").mkdir()  # hot.py reads the hand-over's layout there
+        shutil.copy(hot.HEADER, resources / adapter_name / "native" / hot.HEADER.name)
         (resources / "requirements.txt").write_text(_requirements())
         script = f"{identifier}_{tag}"
         (resources / f"{script}.py").write_text(SCRIPT.format(

@@ -72,11 +72,13 @@ import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+from suspension import kernel  # the compiled step, which the shim's hot path steps with
+
 NATIVE_DIR = Path(__file__).with_name("native")
 """Folder of the shim's C sources (shipped as package data)."""
 
-SHIM_SOURCES = ("fmi2_shim.c", "fmi2_common.c", "fmi2_calls.c")
-SHIM_HEADERS = ("fmi2_abi.h", "shim.h")
+SHIM_SOURCES = ("fmi2_shim.c", "python_hot.c", "corner_fmu.c", "fmi2_common.c", "fmi2_calls.c")
+SHIM_HEADERS = ("fmi2_abi.h", "shim.h", "corner_fmu.h")
 ENV_FILE_NAME = "python_env.txt"
 INTERFACE_FILE_NAME = "fmu_interface.txt"
 GUID_MAX = 255  # bytes; the shim's limit (fmi2_shim.c, shim.h)
@@ -86,9 +88,10 @@ REAL_BINARY_SUFFIX = "_pythonfmu"
 # from a temporary directory under relative names, without debug information and with that
 # directory mapped away (-ffile-prefix-map), so no temporary path ends up in the binary; -s
 # drops the static symbol table; the build id is a hash of the contents.
-CFLAGS = ("-std=c11", "-O2", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra")
+CFLAGS = ("-std=c11", "-O2", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra", "-fno-math-errno",
+          "-DCORNER_API=")
 LDFLAGS = ("-shared", "-s", "-Wl,-Bsymbolic", "-Wl,--hash-style=gnu", "-Wl,--build-id=sha1")
-LIBS = ("-Wl,--no-as-needed", "-l:libdl.so.2", "-l:libpthread.so.0")  # shim.h pins glibc 2.2.5 symbol versions
+LIBS = ("-lm", "-Wl,--no-as-needed", "-l:libdl.so.2", "-l:libpthread.so.0")  # shim.h pins glibc 2.2.5 symbol versions
 
 
 def find_compiler() -> str:
@@ -215,11 +218,12 @@ def compile_shim(output: Path) -> None:
         RuntimeError: if no C compiler is found or the compilation fails.
     """
     compiler = find_compiler()
+    files = [NATIVE_DIR / name for name in SHIM_SOURCES + SHIM_HEADERS] + [kernel.SOURCE, kernel.HEADER]
     with tempfile.TemporaryDirectory(prefix="suspension_fmu_shim_") as tmp:
-        for name in SHIM_SOURCES + SHIM_HEADERS:
-            shutil.copyfile(NATIVE_DIR / name, Path(tmp, name))
+        for path in files:
+            shutil.copyfile(path, Path(tmp, path.name))
         command = [compiler, *CFLAGS, f"-ffile-prefix-map={tmp}=.", *LDFLAGS,
-                   "-o", "shim.so", *SHIM_SOURCES, *LIBS]
+                   "-o", "shim.so", *SHIM_SOURCES, kernel.SOURCE.name, *LIBS]
         env = dict(os.environ, LC_ALL="C", SOURCE_DATE_EPOCH="0")
         result = subprocess.run(command, cwd=tmp, env=env, capture_output=True, text=True)
         if result.returncode != 0:

@@ -29,14 +29,11 @@ refuses the other's with a message (the GUIDs differ).
 
 import dataclasses
 import importlib.metadata
-import math
 import os
 import shutil
 import subprocess
 import tempfile
 from pathlib import Path
-
-import numpy as np
 
 from suspension import kernel
 from suspension.corner import INPUTS, MAX_ADVANCE, MAX_INTERNAL_STEPS, Corner
@@ -44,7 +41,7 @@ from suspension.mechanism import Mechanism, check_mechanism
 from suspension.model import load_model, mirror
 from suspension.tables import Nodes, Tables
 
-from . import interface, model_description, native, packaging
+from . import hot, interface, model_description, native, packaging
 from .build import CAPABILITIES, DEFAULT_EXPERIMENT  # the Python FMU's: the same capabilities
 from .fmi2slave import LOG_CATEGORIES
 
@@ -53,12 +50,6 @@ HEADER = NATIVE_DIR / "corner_fmu.h"
 SOURCES = (NATIVE_DIR / "corner_native.c", NATIVE_DIR / "corner_fmu.c", NATIVE_DIR / "fmi2_common.c",
            NATIVE_DIR / "fmi2_calls.c", kernel.SOURCE)
 HEADERS = (HEADER, NATIVE_DIR / "shim.h", NATIVE_DIR / "fmi2_abi.h", kernel.HEADER)
-_TEXT = HEADER.read_text()
-LAYOUT = kernel.read_enums(_TEXT)
-DEFINES = kernel.read_defines(_TEXT)
-F, V = LAYOUT["corner_fmu"], LAYOUT["variable_record"]
-CAUSALITY, VARIABILITY = LAYOUT["corner_causality"], LAYOUT["corner_variability"]
-ROLE = LAYOUT["corner_role"]
 DATA_FILE = "corner_fmu.bin"
 CFLAGS = ("-std=c11", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-DCORNER_API=",
           "-Wall", "-Wextra", "-fno-math-errno", "-s", "-Wl,-Bsymbolic", "-Wl,--hash-style=gnu",
@@ -94,25 +85,19 @@ def _unit_model(model):
 
 
 def _targets(model, corner, laws):
-    """{parameter name: (role, target)} for every parameter the C side applies."""
+    """{parameter name: laws slot} of every parameter the laws block takes as it is."""
     SP, DP, L = kernel.SP, kernel.DP, kernel.L
     off_springs, off_dampers = int(laws[L["L_OFF_SPRINGS"]]), int(laws[L["L_OFF_DAMPERS"]])
-    out = {"gravity": (ROLE["R_LAW"], L["L_GRAVITY"]),
-           "initial.travel": (ROLE["R_INITIAL_TRAVEL"], 0),
-           "initial.equilibrium": (ROLE["R_INITIAL_EQUILIBRIUM"], 0),
-           "solver.max_step": (ROLE["R_MAX_STEP"], 0),
-           "tyre.external": (ROLE["R_TYRE_EXTERNAL"], 0),
-           "tyre.stiffness": (ROLE["R_LAW"], L["L_K_TYRE"]),
-           "tyre.damping": (ROLE["R_LAW"], L["L_C_TYRE"])}
+    out = {"gravity": L["L_GRAVITY"], "tyre.stiffness": L["L_K_TYRE"], "tyre.damping": L["L_C_TYRE"]}
     for j, name in enumerate(model.springs):
         base = off_springs + j * SP["SP_SIZE"]
-        out[f"{name}.free_length"] = (ROLE["R_LAW"], base + SP["SP_FREE_LENGTH"])
-        out[f"{name}.stiffness"] = (ROLE["R_LAW"], base + SP["SP_RATE"])
-        out[f"{name}.table_scale"] = (ROLE["R_LAW"], base + SP["SP_SCALE"])
+        out[f"{name}.free_length"] = base + SP["SP_FREE_LENGTH"]
+        out[f"{name}.stiffness"] = base + SP["SP_RATE"]
+        out[f"{name}.table_scale"] = base + SP["SP_SCALE"]
     for j, name in enumerate(model.dampers):
         base = off_dampers + j * DP["DP_SIZE"]
-        out[f"{name}.bump"] = (ROLE["R_LAW"], base + DP["DP_BUMP_RATE"])
-        out[f"{name}.rebound"] = (ROLE["R_LAW"], base + DP["DP_REBOUND_RATE"])
+        out[f"{name}.bump"] = base + DP["DP_BUMP_RATE"]
+        out[f"{name}.rebound"] = base + DP["DP_REBOUND_RATE"]
     return out
 
 
@@ -126,51 +111,29 @@ def data_file(model, tables, variables, ride_height, static_deflection, source_f
             slot = int(laws[kernel.L["L_OFF_SPRINGS"]]) + j * kernel.SP["SP_SIZE"] + kernel.SP["SP_SCALE"]
             laws[slot] = spring.table_scale
     targets = _targets(model, unit, laws)
-    text = bytearray()
+    text = hot.Text()
+    special = hot.special_roles()
 
-    def put(string):
-        start = len(text)
-        text.extend(string.encode("utf-8") + b"\0")
-        return start
-
-    records = np.zeros((len(variables), V["V_SIZE"]))
-    for i, var in enumerate(variables):
-        r = records[i]
-        r[V["V_CAUSALITY"]] = CAUSALITY["C_" + {"parameter": "PARAMETER", "input": "INPUT",
-                                                  "output": "OUTPUT"}[var.causality]]
-        r[V["V_VARIABILITY"]] = VARIABILITY["VY_" + var.variability.upper()]
+    def role_of(var):
         if var.causality == "input":
-            role, target = ROLE["R_INPUT"], kernel.S["S_" + interface.INPUTS[var.name].upper()]
-        elif var.causality == "output":
-            role, target = ROLE["R_OUTPUT"], unit.output_names.index(var.name)
-        elif var.name in targets:
-            role, target = targets[var.name]
-            if role == ROLE["R_LAW"] and not laws[target] == var.start:
-                raise RuntimeError(f"{var.name}: start {var.start!r} but the laws block holds "
-                                   f"{laws[target]!r}: native_fmu and kernel disagree")
-        else:
+            return "R_INPUT", kernel.S["S_" + interface.INPUTS[var.name].upper()]
+        if var.causality == "output":
+            return "R_OUTPUT", unit.output_names.index(var.name)
+        if var.name in special:
+            return special[var.name], 0
+        if var.name not in targets:
             raise RuntimeError(f"{var.name}: a parameter the native FMU does not know how to apply")
-        r[V["V_ROLE"]], r[V["V_TARGET"]] = role, target
-        r[V["V_MIN"]] = math.nan if var.min is None else var.min
-        r[V["V_MAX"]] = math.nan if var.max is None else var.max
-        r[V["V_START"]] = 0.0 if var.start is None else var.start
-        r[V["V_NAME"]], r[V["V_UNIT"]] = put(var.name), put(var.unit or "")
-    header = np.zeros(F["F_HEADER"])
-    off_vars = F["F_HEADER"]
-    off_tables = off_vars + records.size
-    off_laws = off_tables + len(tables_block)
-    size = off_laws + len(laws)
-    source = put(source_file)
-    values = {"F_MAGIC": DEFINES["CORNER_FMU_MAGIC"], "F_VERSION": DEFINES["CORNER_FMU_VERSION"],
-              "F_SIZE": size, "F_NV": len(variables), "F_OFF_VARS": off_vars,
-              "F_OFF_TABLES": off_tables, "F_OFF_LAWS": off_laws, "F_LAWS_SIZE": len(laws),
-              "F_TEXT_SIZE": len(text), "F_RIDE_HEIGHT": ride_height,
-              "F_STATIC_DEFLECTION": static_deflection, "F_SOURCE_FILE": source,
-              "F_MAX_ADVANCE": MAX_ADVANCE, "F_MAX_INTERNAL_STEPS": MAX_INTERNAL_STEPS}
-    for name, value in values.items():
-        header[F[name]] = value
-    doubles = np.concatenate([header, records.ravel(), tables_block, laws]).astype("<f8")
-    return doubles.tobytes() + bytes(text)
+        target = targets[var.name]
+        if not laws[target] == var.start:
+            raise RuntimeError(f"{var.name}: start {var.start!r} but the laws block holds "
+                               f"{laws[target]!r}: native_fmu and kernel disagree")
+        return "R_LAW", target
+
+    records = hot.records(kernel, variables, role_of, text)
+    header = {"F_RIDE_HEIGHT": ride_height, "F_STATIC_DEFLECTION": static_deflection,
+              "F_SOURCE_FILE": text.put(source_file), "F_MAX_ADVANCE": MAX_ADVANCE,
+              "F_MAX_INTERNAL_STEPS": MAX_INTERNAL_STEPS}
+    return hot.blob(kernel, header, records, tables_block, laws, text)
 
 
 def compile_library(output, platform="linux64"):

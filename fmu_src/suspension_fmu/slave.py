@@ -18,15 +18,18 @@ import dataclasses
 import functools
 import json
 import math
+import sys
 from pathlib import Path
 
-from . import interface
+from . import hot, interface
+from .fmi2slave import ERROR, WARNING
 from .guards import GuardedSlave, Refused, checked, is_number, never_raises
 
 MODEL_FILE = "model.json"  # the parsed model file (model.toml beside it is for people)
 TABLES_FILE = "tables.npz"
 VARIANT_FILE = "variant.json"
 STATE_FORMAT = 2  # version of the JSON the FMU state serializes to (2: 6-DOF chassis, rack, wheel load)
+HOT_MODULE = "_suspension_fmu_hot"  # where the shim (native/python_hot.c) looks for its slave
 
 
 class SuspensionSlave(GuardedSlave):
@@ -66,6 +69,28 @@ class SuspensionSlave(GuardedSlave):
         self.built_with = None  # fixed-parameter values the corner was built with
         self.fresh = False  # output values match the corner's state and inputs
         self.start_time, self.stop_time = 0.0, None
+        registry = sys.modules.get(HOT_MODULE)  # the shim's: it steps the corner once initialized
+        if registry is not None:
+            registry.claimed = self
+
+    # -- the hot path: the shim steps the initialized corner in C (suspension_fmu/hot.py) -----
+
+    def _hot_image(self):
+        """The corner for the shim's compiled model side, or None (then it calls Python)."""
+        try:
+            return hot.image(self)
+        except Exception as exc:  # noqa: BLE001 - never raise into the shim
+            self.log(f"the corner cannot be handed to the compiled step ({type(exc).__name__}: "
+                     f"{exc}): this instance steps in Python", status=WARNING)
+            return None
+
+    def _hot_pull(self):
+        """Take back the state the compiled steps left in the exchange block."""
+        try:
+            hot.pull(self)
+        except Exception as exc:  # noqa: BLE001
+            self.log(f"the state of the compiled steps cannot be taken back ({type(exc).__name__}: "
+                     f"{exc})", status=ERROR)
 
     # -- errors -----------------------------------------------------------------------------
 

@@ -16,6 +16,9 @@
  *                          F_SOURCE_FILE are byte offsets into it).
  *
  * Offsets F_OFF_* count doubles from the start of the file; F_SIZE doubles precede the text.
+ * The Python FMU hands its initialized corner to its shim in the same layout, without the
+ * tables (F_OFF_TABLES 0: they are at F_TABLES_AT) and with the laws as they are (every curve
+ * scaled, SP_SCALE 1).
  */
 #ifndef SUSPENSION_CORNER_FMU_H
 #define SUSPENSION_CORNER_FMU_H
@@ -38,6 +41,10 @@ enum corner_fmu {
     F_SOURCE_FILE,                /* text offset: the model file's name, for messages */
     F_MAX_ADVANCE,                /* s: longest communication step (suspension.corner) */
     F_MAX_INTERNAL_STEPS,         /* internal steps one fmi2DoStep may take */
+    F_TABLES_AT, F_EXCHANGE_AT,   /* 0 in a file. The Python FMU's hand-over (suspension_fmu/
+                                     hot.py, python_hot.c): the addresses of the slave's tables
+                                     block and exchange block (corner_saved), exact as doubles
+                                     (user-space addresses are below 2^47) */
     F_HEADER
 };
 
@@ -64,7 +71,9 @@ enum corner_role {
     R_TYRE_EXTERNAL,              /* L_EXTERNAL_TYRE := value >= 0.5 */
     R_INITIAL_TRAVEL,
     R_INITIAL_EQUILIBRIUM,        /* >= 0.5: start in static equilibrium */
-    R_MAX_STEP                    /* solver.max_step */
+    R_MAX_STEP,                   /* solver.max_step */
+    R_VALUE                       /* a value only: the Python FMU's slave applies it (its hot
+                                     path hands every call that sets one to Python) */
 };
 
 /* The serialized FMU state (the payload after fmi2_calls.c's header line), doubles:

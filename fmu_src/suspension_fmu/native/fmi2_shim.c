@@ -104,7 +104,6 @@
 #define ENV_FILE_NAME "python_env.txt"
 
 PyApi py;
-RealApi real;
 
 #define PY_FILE_INPUT 257 /* Py_file_input */
 #define BOOTSTRAP_MODULE "_suspension_fmu_native_2"
@@ -274,6 +273,11 @@ static int resolve_python(char *err, size_t errn)
     RESOLVE(UnicodeAsUTF8, "PyUnicode_AsUTF8");
     RESOLVE(SysGetObject, "PySys_GetObject");
     RESOLVE(DecRef, "Py_DecRef");
+    RESOLVE(IncRef, "Py_IncRef");
+    RESOLVE(ObjectCallMethod, "PyObject_CallMethod");
+    RESOLVE(DictSetItemString, "PyDict_SetItemString");
+    RESOLVE(BytesAsString, "PyBytes_AsString");
+    RESOLVE(BytesSize, "PyBytes_Size");
     RESOLVE(ErrPrint, "PyErr_Print");
     RESOLVE(ErrClear, "PyErr_Clear");
     RESOLVE(None, "_Py_NoneStruct");
@@ -916,7 +920,7 @@ static void pin_slave_globals(const char *resources)
  */
 static void shim_at_exit(void)
 {
-    if (real.finalize) real.finalize();
+    if (pythonfmu.finalize) pythonfmu.finalize();
     if (!g_owner || !py.IsInitialized || !py.IsInitialized()) return;
     if (pthread_equal(pthread_self(), g_init_thread) && g_main_tstate) {
         py.RestoreThread(g_main_tstate);
@@ -958,8 +962,8 @@ static int slave_refused(fmi2FMUstate state, char *why, size_t n)
 
 #define REAL_SYM(field, name)                                                                  \
     do {                                                                                       \
-        *(void **)(&real.field) = dlsym(h, name);                                              \
-        if (!real.field) {                                                                     \
+        *(void **)(&pythonfmu.field) = dlsym(h, name);                                         \
+        if (!pythonfmu.field) {                                                                     \
             snprintf(err, errn, "%s lacks %s", L->real_binary, name);                          \
             return -1;                                                                         \
         }                                                                                      \
@@ -1001,9 +1005,10 @@ static int load_real(const Layout *L, char *err, size_t errn)
     REAL_SYM(GetIntegerStatus, "fmi2GetIntegerStatus");
     REAL_SYM(GetBooleanStatus, "fmi2GetBooleanStatus");
     REAL_SYM(GetStringStatus, "fmi2GetStringStatus");
-    real.StateRefused = slave_refused;
-    *(void **)(&real.finalize) = dlsym(h, "finalizePythonInterpreter"); /* optional */
-    real.handle = h;
+    pythonfmu.StateRefused = slave_refused;
+    *(void **)(&pythonfmu.finalize) = dlsym(h, "finalizePythonInterpreter"); /* optional */
+    pythonfmu.handle = h;
+    hot_install(); /* `real`: pythonfmu's calls, or the compiled corner's (python_hot.c) */
     return 0;
 }
 

@@ -7,9 +7,10 @@
  *                 checks, the FMU states and their serialization, every other FMI call, each
  *                 forwarded to the model side through `real`;
  * and one model side with fmi2Instantiate:
- *   fmi2_shim.c   the Python FMU: loading libpython and pythonfmu's binary (`real` is its
- *                 exported functions);
- *   corner_fmu.c  the native FMU: the compiled corner (`real` is its own functions).
+ *   fmi2_shim.c   the Python FMU: loading libpython and pythonfmu's binary; `real` is
+ *                 python_hot.c's calls: pythonfmu's, or the compiled corner's (corner_fmu.c)
+ *                 once the slave has handed its corner over;
+ *   corner_native.c  the native FMU: `real` is the compiled corner's (corner_fmu.c).
  */
 #ifndef SUSPENSION_FMU_SHIM_H
 #define SUSPENSION_FMU_SHIM_H
@@ -71,6 +72,11 @@ typedef struct {
     const char *(*UnicodeAsUTF8)(PyObj *);
     PyObj *(*SysGetObject)(const char *);
     void (*DecRef)(PyObj *);
+    void (*IncRef)(PyObj *);
+    PyObj *(*ObjectCallMethod)(PyObj *, const char *, const char *, ...);
+    int (*DictSetItemString)(PyObj *, const char *, PyObj *);
+    char *(*BytesAsString)(PyObj *);
+    long (*BytesSize)(PyObj *); /* Py_ssize_t */
     void (*ErrPrint)(void);
     void (*ErrClear)(void);
     PyObj *None;     /* &_Py_NoneStruct */
@@ -110,7 +116,9 @@ typedef struct {
        good (it refuses with fmi2Error itself). */
     int (*StateRefused)(fmi2FMUstate state, char *why, size_t n);
 } RealApi;
-extern RealApi real;
+extern RealApi real;       /* what fmi2_calls.c forwards to */
+extern RealApi pythonfmu;  /* the Python FMU: pythonfmu's binary (fmi2_shim.c loads it) */
+void hot_install(void);    /* the Python FMU: `real` := python_hot.c's calls over pythonfmu's */
 
 /* ------------------------------------------------------------------------------------------ */
 /* Instances and FMU states                                                                     */

@@ -1,0 +1,316 @@
+/*
+ * python_hot.c: the Python FMU's model side - pythonfmu's calls, or, once the slave has
+ * handed its initialized corner over, the compiled corner's (corner_fmu.c, the native FMU's
+ * model side) for the calls a master makes every step.
+ *
+ * Hot calls, without Python and without the GIL (instances on different threads step in
+ * parallel): fmi2DoStep, fmi2SetReal of inputs only, fmi2GetReal, fmi2GetRealStatus. Their
+ * checks and messages are corner_fmu.c's, which are slave.py's (tests/test_hot_path.py runs
+ * the cases and the faults both ways). Every other call - and fmi2SetReal of a parameter -
+ * runs in Python: the shim first writes the instance's state into the slave's exchange block
+ * and the slave takes it back (hot.pull); after the call the slave hands its corner over again
+ * (hot.image), or keeps it while it has none (before initialization, after fmi2Reset).
+ *
+ * The slave is found as the one object the FMU's __init__ registers in the module
+ * HOT_MODULE.claimed while the shim instantiates it (serialised by g_claim). Slaves that do not
+ * register (the vehicle's block FMUs) always run in Python. SUSPENSION_FMU_HOT=0 in the
+ * environment at fmi2Instantiate keeps an instance in Python (the reference the hot path is
+ * tested against).
+ */
+#define _GNU_SOURCE
+#include "corner_fmu.h"
+#include "shim.h"
+
+#include <pthread.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define HOT_MODULE "_suspension_fmu_hot"
+
+RealApi real;
+RealApi pythonfmu;
+
+typedef struct {
+    fmi2Component pfmu;             /* pythonfmu's instance */
+    PyObj *slave;                   /* the slave (a reference held), NULL: not a corner's */
+    const fmi2CallbackFunctions *cb;
+    char *name;
+    double *image;                  /* the hand-over's bytes (copied), owned by d */
+    CornerData *d;
+    CornerModel *C;                 /* non-NULL: the hot path holds the state */
+    double *exchange;               /* the slave's exchange block (corner_saved) */
+    int python_only;                /* SUSPENSION_FMU_HOT=0 */
+} Hot;
+
+static pthread_mutex_t g_claim = PTHREAD_MUTEX_INITIALIZER;
+
+static Hot *hot_of(fmi2Component c) { return (Hot *)c; }
+
+/* The slave's method `name` (no arguments): its result, a new reference, or NULL (the error
+   printed and cleared: the slave's methods catch everything, so this is a bug report). The
+   caller holds the GIL. */
+static PyObj *call(Hot *h, const char *name)
+{
+    PyObj *r = py.ObjectCallMethod(h->slave, name, NULL);
+    if (!r) py.ErrPrint();
+    return r;
+}
+
+static void drop_corner(Hot *h)
+{
+    corner_model_free(h->C);
+    corner_data_free(h->d);
+    free(h->image);
+    h->C = NULL;
+    h->d = NULL;
+    h->image = NULL;
+    h->exchange = NULL;
+}
+
+/* Hand the state back to the slave before a call that runs in Python. */
+static void leave(Hot *h)
+{
+    if (!h->C) return;
+    corner_model_store(h->C, h->exchange);
+    int gil = py.GILStateEnsure();
+    PyObj *r = call(h, "_hot_pull");
+    if (r) py.DecRef(r);
+    py.GILStateRelease(gil);
+    drop_corner(h);
+}
+
+/* Take the slave's corner over, if it has one. A hand-over the model side refuses is logged
+   as a warning and the instance stays in Python (slower, not wrong). */
+static void enter(Hot *h)
+{
+    if (!h->slave || h->python_only) return;
+    int gil = py.GILStateEnsure();
+    PyObj *r = call(h, "_hot_image");
+    char *bytes = NULL;
+    long n = 0;
+    if (r && r != py.None) {
+        bytes = py.BytesAsString(r);
+        n = bytes ? py.BytesSize(r) : 0;
+        if (!bytes) py.ErrClear();
+    }
+    double *image = n > (long)(F_HEADER * sizeof(double)) ? malloc((size_t)n) : NULL;
+    if (image) memcpy(image, bytes, (size_t)n);
+    if (r) py.DecRef(r);
+    py.GILStateRelease(gil);
+    if (!image) return;
+    char why[512];
+    const double *tables = (const double *)(uintptr_t)image[F_TABLES_AT];
+    h->d = tables ? corner_data_new(image, (size_t)n, tables, why, sizeof why) : NULL;
+    h->C = h->d ? corner_model_new(h->d, h->name, h->cb) : NULL;
+    if (!h->C) {
+        h->cb->logger(h->cb->componentEnvironment, h->name, fmi2Warning, "logStatusWarning",
+                      "the compiled corner refuses the slave's hand-over (%s): this instance "
+                      "steps in Python", h->d ? "out of memory" : (tables ? why : "no tables"));
+        corner_data_free(h->d);
+        free(image);
+        h->d = NULL;
+        h->python_only = 1;
+        return;
+    }
+    h->image = image;
+    h->exchange = (double *)(uintptr_t)image[F_EXCHANGE_AT];
+    corner_model_load(h->C, h->exchange);
+}
+
+/* ------------------------------------------------------------------------------------------ */
+
+static fmi2Component hot_Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
+                                     fmi2String uri, const fmi2CallbackFunctions *cb,
+                                     fmi2Boolean visible, fmi2Boolean logging)
+{
+    Hot *h = calloc(1, sizeof *h);
+    if (!h || !(h->name = strdup(name ? name : ""))) {
+        free(h);
+        return NULL;
+    }
+    h->cb = cb;
+    const char *env = getenv("SUSPENSION_FMU_HOT");
+    h->python_only = env && strcmp(env, "0") == 0;
+    pthread_mutex_lock(&g_claim);
+    int gil = py.GILStateEnsure();
+    PyObj *mod = py.ImportAddModule(HOT_MODULE); /* borrowed; in sys.modules from now on */
+    PyObj *dict = mod ? py.ModuleGetDict(mod) : NULL;
+    if (dict) py.DictSetItemString(dict, "claimed", py.None);
+    else py.ErrClear();
+    py.GILStateRelease(gil);
+    h->pfmu = pythonfmu.Instantiate(name, type, guid, uri, cb, visible, logging);
+    gil = py.GILStateEnsure();
+    PyObj *slave = dict ? py.DictGetItemString(dict, "claimed") : NULL; /* borrowed */
+    if (slave && slave != py.None && h->pfmu) {
+        py.IncRef(slave);
+        h->slave = slave;
+    }
+    if (dict) py.DictSetItemString(dict, "claimed", py.None);
+    py.GILStateRelease(gil);
+    pthread_mutex_unlock(&g_claim);
+    if (!h->pfmu) {
+        free(h->name);
+        free(h);
+        return NULL;
+    }
+    return h;
+}
+
+static void hot_FreeInstance(fmi2Component c)
+{
+    Hot *h = hot_of(c);
+    drop_corner(h);
+    pythonfmu.FreeInstance(h->pfmu);
+    if (h->slave) {
+        int gil = py.GILStateEnsure();
+        py.DecRef(h->slave);
+        py.GILStateRelease(gil);
+    }
+    free(h->name);
+    free(h);
+}
+
+/* A call that runs in Python with the state handed back, and the corner taken over after. */
+#define IN_PYTHON(fn, ...)                                                                     \
+    do {                                                                                       \
+        Hot *h_ = hot_of(c);                                                                   \
+        leave(h_);                                                                             \
+        fmi2Status st_ = pythonfmu.fn(h_->pfmu, __VA_ARGS__);                                  \
+        enter(h_);                                                                             \
+        return st_;                                                                            \
+    } while (0)
+#define IN_PYTHON0(fn)                                                                         \
+    do {                                                                                       \
+        Hot *h_ = hot_of(c);                                                                   \
+        leave(h_);                                                                             \
+        fmi2Status st_ = pythonfmu.fn(h_->pfmu);                                               \
+        enter(h_);                                                                             \
+        return st_;                                                                            \
+    } while (0)
+
+static fmi2Status hot_SetupExperiment(fmi2Component c, fmi2Boolean td, fmi2Real tol,
+                                      fmi2Real start, fmi2Boolean sd, fmi2Real stop)
+{
+    IN_PYTHON(SetupExperiment, td, tol, start, sd, stop);
+}
+
+static fmi2Status hot_EnterInitializationMode(fmi2Component c) { IN_PYTHON0(EnterInitializationMode); }
+
+static fmi2Status hot_ExitInitializationMode(fmi2Component c) { IN_PYTHON0(ExitInitializationMode); }
+
+static fmi2Status hot_Terminate(fmi2Component c) { IN_PYTHON0(Terminate); }
+
+static fmi2Status hot_Reset(fmi2Component c) { IN_PYTHON0(Reset); }
+
+static fmi2Status hot_GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                              fmi2Real value[])
+{
+    Hot *h = hot_of(c);
+    if (h->C) return cf_GetReal(h->C, vr, nvr, value);
+    IN_PYTHON(GetReal, vr, nvr, value);
+}
+
+static fmi2Status hot_SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                              const fmi2Real value[])
+{
+    Hot *h = hot_of(c);
+    if (h->C && corner_model_all_inputs(h->C, vr, nvr)) return cf_SetReal(h->C, vr, nvr, value);
+    IN_PYTHON(SetReal, vr, nvr, value);
+}
+
+static fmi2Status hot_DoStep(fmi2Component c, fmi2Real t, fmi2Real step, fmi2Boolean no_prior)
+{
+    Hot *h = hot_of(c);
+    if (h->C) return cf_DoStep(h->C, t, step, no_prior);
+    IN_PYTHON(DoStep, t, step, no_prior);
+}
+
+static fmi2Status hot_GetRealStatus(fmi2Component c, const fmi2StatusKind kind, fmi2Real *value)
+{
+    Hot *h = hot_of(c);
+    if (h->C && kind == fmi2LastSuccessfulTime) return cf_GetRealStatus(h->C, kind, value);
+    IN_PYTHON(GetRealStatus, kind, value);
+}
+
+static fmi2Status hot_GetFMUstate(fmi2Component c, fmi2FMUstate *state)
+{
+    IN_PYTHON(GetFMUstate, state);
+}
+
+static fmi2Status hot_SetFMUstate(fmi2Component c, fmi2FMUstate state)
+{
+    IN_PYTHON(SetFMUstate, state);
+}
+
+/* Calls on FMU states and status queries read nothing of the instance's present state. */
+#define PASS(fn, ...) return pythonfmu.fn(hot_of(c)->pfmu, __VA_ARGS__)
+
+static fmi2Status hot_FreeFMUstate(fmi2Component c, fmi2FMUstate *state) { PASS(FreeFMUstate, state); }
+
+static fmi2Status hot_SerializedFMUstateSize(fmi2Component c, fmi2FMUstate state, size_t *size)
+{
+    PASS(SerializedFMUstateSize, state, size);
+}
+
+static fmi2Status hot_SerializeFMUstate(fmi2Component c, fmi2FMUstate state, fmi2Byte bytes[],
+                                        size_t size)
+{
+    PASS(SerializeFMUstate, state, bytes, size);
+}
+
+static fmi2Status hot_DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size_t size,
+                                          fmi2FMUstate *state)
+{
+    PASS(DeSerializeFMUstate, bytes, size, state);
+}
+
+static fmi2Status hot_GetStatus(fmi2Component c, const fmi2StatusKind kind, fmi2Status *value)
+{
+    PASS(GetStatus, kind, value);
+}
+
+static fmi2Status hot_GetIntegerStatus(fmi2Component c, const fmi2StatusKind kind,
+                                       fmi2Integer *value)
+{
+    PASS(GetIntegerStatus, kind, value);
+}
+
+static fmi2Status hot_GetBooleanStatus(fmi2Component c, const fmi2StatusKind kind,
+                                       fmi2Boolean *value)
+{
+    PASS(GetBooleanStatus, kind, value);
+}
+
+static fmi2Status hot_GetStringStatus(fmi2Component c, const fmi2StatusKind kind,
+                                      fmi2String *value)
+{
+    PASS(GetStringStatus, kind, value);
+}
+
+void hot_install(void)
+{
+    real = pythonfmu;
+    real.Instantiate = hot_Instantiate;
+    real.FreeInstance = hot_FreeInstance;
+    real.SetupExperiment = hot_SetupExperiment;
+    real.EnterInitializationMode = hot_EnterInitializationMode;
+    real.ExitInitializationMode = hot_ExitInitializationMode;
+    real.Terminate = hot_Terminate;
+    real.Reset = hot_Reset;
+    real.GetReal = hot_GetReal;
+    real.SetReal = hot_SetReal;
+    real.GetFMUstate = hot_GetFMUstate;
+    real.SetFMUstate = hot_SetFMUstate;
+    real.FreeFMUstate = hot_FreeFMUstate;
+    real.SerializedFMUstateSize = hot_SerializedFMUstateSize;
+    real.SerializeFMUstate = hot_SerializeFMUstate;
+    real.DeSerializeFMUstate = hot_DeSerializeFMUstate;
+    real.DoStep = hot_DoStep;
+    real.GetStatus = hot_GetStatus;
+    real.GetRealStatus = hot_GetRealStatus;
+    real.GetIntegerStatus = hot_GetIntegerStatus;
+    real.GetBooleanStatus = hot_GetBooleanStatus;
+    real.GetStringStatus = hot_GetStringStatus;
+}

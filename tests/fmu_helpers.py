@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+import os
 import shutil
 import subprocess
 import zipfile
@@ -109,10 +110,26 @@ class Logger:
         self.messages.clear()
 
 
-def instantiate(fmu: Fmu, name="inst", logger: Logger | None = None) -> FMU2Slave:
+HOT_SWITCH = "SUSPENSION_FMU_HOT"  # 0 at fmi2Instantiate: the Python FMU steps in Python only
+
+
+def instantiate(fmu: Fmu, name="inst", logger: Logger | None = None,
+                python_only=False) -> FMU2Slave:
+    """An instance; `python_only`: of a Python FMU without its hot path (native/python_hot.c),
+    the reference the compiled model side is tested against."""
     slave = FMU2Slave(guid=fmu.guid, unzipDirectory=str(fmu.dir), modelIdentifier=fmu.id,
                       instanceName=name)
-    slave.instantiate(callbacks=logger.callbacks if logger else None)
+    before = os.environ.get(HOT_SWITCH)
+    if python_only:
+        os.environ[HOT_SWITCH] = "0"
+    try:
+        slave.instantiate(callbacks=logger.callbacks if logger else None)
+    finally:
+        if python_only:
+            if before is None:
+                del os.environ[HOT_SWITCH]
+            else:
+                os.environ[HOT_SWITCH] = before
     slave._test_logger = logger  # keep the callbacks alive as long as the instance
     return slave
 

@@ -137,10 +137,10 @@ class Recorder:
     """One instance of an FMU and the record of the calls made on it: (call, status, messages
     [(status, category, text)]), and the numbers read back (label, names, values)."""
 
-    def __init__(self, fmu: Fmu, name="instance", logging_on=True):
+    def __init__(self, fmu: Fmu, name="instance", logging_on=True, python_only=False):
         self.fmu = fmu
         self.logger = Logger()
-        self.slave = instantiate(fmu, name, self.logger)
+        self.slave = instantiate(fmu, name, self.logger, python_only=python_only)
         if logging_on:  # every message, fmi2OK ones too (the shim filters them otherwise)
             self.slave.setDebugLogging(True, [])
         self.logger.clear()
@@ -224,8 +224,8 @@ class Recorder:
         return status
 
 
-def play(fmu: Fmu, scenario, name="instance") -> Recorder:
-    recorder = Recorder(fmu, name)
+def play(fmu: Fmu, scenario, name="instance", python_only=False) -> Recorder:
+    recorder = Recorder(fmu, name, python_only=python_only)
     try:
         scenario(recorder)
     finally:

@@ -1,4 +1,9 @@
-"""The Python-free FMU (build_fmu.py --runtime native) against the Python FMU of the same model.
+"""The compiled model side (native/corner_fmu.c) against the Python FMU stepping in Python.
+
+Two FMUs run it: the Python-free FMU (build_fmu.py --runtime native) and the Python FMU on its
+hot path (native/python_hot.c: once initialized, fmi2DoStep, fmi2SetReal of inputs and
+fmi2GetReal run in C). The reference is the Python FMU with the hot path off
+(SUSPENSION_FMU_HOT=0 at fmi2Instantiate): every step in Python.
 
 Each model of models/ (and hmmwv_front mirrored) is built both ways once per session
 (tests/native_faults.py: both from one solution of the kinematic tables, two builds at a time)
@@ -15,14 +20,16 @@ and driven through the same calls:
   swing_arm and double_wishbone) is refused by both at the same communication point with the
   same message;
 - faults (native_faults.SCENARIOS): the same status and the same logged messages call by
-  call, and the numbers read back in between agree; tunable parameters changed mid-run;
+  call, and the numbers read back in between agree; tunable parameters changed mid-run (each
+  of these three ways: the reference, the hot path, the native FMU);
 - FMU states: restore and replay is bit-identical, serialized states round-trip, a Python
   FMU's state is refused by the native one and the other way round, corrupt bytes and states
   of another instance are refused, each with a message;
 - no Python: the binary needs libc and libm only, the plain C host tests/host/fmi_host.c runs it
   with no python3 reachable (and no library of Python loaded) and gets fmpy's numbers bit for
   bit, fmpy validate and VDMCheck2 find nothing;
-- threads: two native instances stepped on two threads give what they give one after the other.
+- threads: two instances (native, and Python on the hot path) stepped on two threads give what
+  they give one after the other.
 
 The start-up time of the native FMU is not measured here (no timed tests):
 tools/startup_time.py prints it.
@@ -150,13 +157,13 @@ def shipped_cases():
     return out
 
 
-def simulate(fmu, case):
+def simulate(fmu, case, python_only=False):
     """fmpy.simulate_fmu of a case as `fmpy simulate` runs it (every row a communication point),
     on an instance whose log is kept. Returns (result or the FMICallException, error messages,
     the communication points completed)."""
     side = sidecar(case)
     logger = Logger()
-    slave = instantiate(fmu, "case", logger)
+    slave = instantiate(fmu, "case", logger, python_only=python_only)
     finished = []
     try:
         result = simulate_fmu(str(fmu.dir), input=rows(case), stop_time=side["stop_time"],
@@ -170,10 +177,9 @@ def simulate(fmu, case):
     return result, [normalised(text) for text in logger.errors()], finished
 
 
-@pytest.mark.parametrize("name,case", shipped_cases())
-def test_every_case_gives_the_python_fmus_outputs(pairs, name, case):
-    pair = pairs[name]
-    (r_py, log_py, done_py), (r_na, log_na, done_na) = [simulate(fmu, case) for fmu in pair]
+def assert_same_run(pair, case, reference, other):
+    """`other` (result, errors, points done) gives `reference`'s outputs, or its refusal."""
+    (r_py, log_py, done_py), (r_na, log_na, done_na) = reference, other
     beyond = pair.model in sidecar(case)["settings"].get("beyond_reach", []) and not pair.mirrored
     if beyond or isinstance(r_py, Exception) or isinstance(r_na, Exception):
         assert beyond, (log_py[-3:], log_na[-3:])
@@ -181,7 +187,7 @@ def test_every_case_gives_the_python_fmus_outputs(pairs, name, case):
         assert (r_py.function, r_py.status) == (r_na.function, r_na.status) == ("fmi2SetReal", 3)
         assert log_na == log_py and "beyond the reach of the mechanism" in log_py[-1]
         assert done_na == done_py and 0.0 < done_py[-1] < sidecar(case)["stop_time"]
-        return
+        return 0.0
     assert not log_py and not log_na
     assert r_py.dtype.names == r_na.dtype.names
     assert np.array_equal(r_py["time"], r_na["time"])
@@ -190,10 +196,21 @@ def test_every_case_gives_the_python_fmus_outputs(pairs, name, case):
     python = np.column_stack([r_py[n] for n in names])
     native = np.column_stack([r_na[n] for n in names])
     worst = disagreement(pair.native, names, python, native)
-    print(f"{name} {case}: worst difference {worst[0]:.2g} of its unit's scale ({worst[1]})")
     assert worst[0] <= AGREE, worst
     if np.ptp(rows(case)["road.z"]) > 0.0:  # the road moved the wheel
         assert np.ptp(python[:, names.index("travel")]) > 1e-5
+    return worst
+
+
+@pytest.mark.parametrize("name,case", shipped_cases())
+def test_every_case_gives_the_python_fmus_outputs(pairs, name, case):
+    """The reference is the Python FMU stepping in Python (its hot path off); the Python FMU
+    with its hot path and the native FMU both agree with it."""
+    pair = pairs[name]
+    reference = simulate(pair.python, case, python_only=True)
+    for label, fmu in (("hot", pair.python), ("native", pair.native)):
+        worst = assert_same_run(pair, case, reference, simulate(fmu, case))
+        print(f"{name} {case} {label}: worst difference {worst[0] if worst else 0:.2g} of its unit's scale")
 
 
 # -- faults ---------------------------------------------------------------------------------------
@@ -218,12 +235,16 @@ def assert_same_record(pair, python: Recorder, native: Recorder):
 
 @pytest.mark.parametrize("name,scenario", fault_cases())
 def test_faults_are_refused_as_the_python_fmu_refuses_them(pairs, name, scenario):
+    """Against the Python FMU stepping in Python: the Python FMU with its hot path, and the
+    native FMU."""
     pair = pairs[name]
     function, applies, expected = SCENARIOS[scenario]
     if applies is not None and not applies(pair.native):
         pytest.skip(f"{scenario}: not for {name}")
-    python, native = [play(fmu, function) for fmu in pair]
-    assert_same_record(pair, python, native)
+    reference = play(pair.python, function, python_only=True)
+    hot, native = [play(fmu, function) for fmu in pair]
+    assert_same_record(pair, reference, hot)
+    assert_same_record(pair, reference, native)
     said = "\n".join(text for _, _, messages in native.calls for _, _, text in messages)
     assert [e for e in expected if e not in said] == [], said  # the faults were provoked
 
@@ -263,6 +284,7 @@ def test_tunable_parameters_changed_mid_run_give_the_python_fmus_outputs(pairs, 
     free lengths, changed in three steps: both FMUs agree, and the changes took effect."""
     pair = pairs[name]
     python, native = [play(fmu, tunable_run) for fmu in pair]
+    assert_same_record(pair, play(pair.python, tunable_run, python_only=True), python)
     assert_same_record(pair, python, native)
     unchanged = play(pair.native, lambda r: tunable_run(r, change=False))
     names = native.numbers[-1][1]
@@ -353,8 +375,8 @@ def test_states_of_the_other_fmu_and_corrupt_states_are_refused(pairs):
             return head_na + b"\n" + bytes(data)
 
         from suspension import kernel
-        from suspension_fmu.native_fmu import LAYOUT
-        z = LAYOUT["corner_saved"]
+        from suspension_fmu import hot
+        z = hot.layout(kernel)[0]["corner_saved"]
         travel = z["Z_HEADER"] + kernel.S["S_S"]
         road = z["Z_HEADER"] + kernel.S["S_SIZE"] + pair.native.vr["road.z"]  # in the values
         corrupt = {
@@ -522,8 +544,10 @@ def thread_run(fmu, j, n=1500):
     return rows
 
 
-def test_two_threads_step_as_one_after_the_other(pairs):
-    fmu = pairs["hmmwv_front"].native
+@pytest.mark.parametrize("runtime", ["python", "native"])
+def test_two_threads_step_as_one_after_the_other(pairs, runtime):
+    """Two instances on two threads (the Python FMU's on its hot path: no GIL while stepping)."""
+    fmu = getattr(pairs["hmmwv_front"], runtime)
     serial = [thread_run(fmu, j) for j in range(2)]
     threaded = [None, None]
 

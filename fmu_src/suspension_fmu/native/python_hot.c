@@ -12,8 +12,8 @@
  * (hot.image), or keeps it while it has none (before initialization, after fmi2Reset).
  *
  * The slave is found as the one object the FMU's __init__ registers in the module
- * HOT_MODULE.claimed while the shim instantiates it (serialised by g_claim). Slaves that do not
- * register (the vehicle's block FMUs) always run in Python. SUSPENSION_FMU_HOT=0 in the
+ * HOT_MODULE.claimed while the shim instantiates or resets it (serialised by g_claim). Slaves
+ * that do not register (the vehicle's block FMUs) always run in Python. SUSPENSION_FMU_HOT=0 in the
  * environment at fmi2Instantiate keeps an instance in Python (the reference the hot path is
  * tested against).
  */
@@ -121,6 +121,38 @@ static void enter(Hot *h)
 
 /* ------------------------------------------------------------------------------------------ */
 
+/* The slave the FMU's __init__ registers while pythonfmu constructs it: around
+   fmi2Instantiate, and fmi2Reset (which constructs a new slave and drops the old one). */
+static PyObj *claim_begin(void)
+{
+    pthread_mutex_lock(&g_claim);
+    int gil = py.GILStateEnsure();
+    PyObj *mod = py.ImportAddModule(HOT_MODULE); /* borrowed; in sys.modules from now on */
+    PyObj *dict = mod ? py.ModuleGetDict(mod) : NULL;
+    if (dict) py.DictSetItemString(dict, "claimed", py.None);
+    else py.ErrClear();
+    py.GILStateRelease(gil);
+    return dict;
+}
+
+/* Take the registered slave (if the call constructed one) in place of the instance's old one. */
+static void claim_end(Hot *h, PyObj *dict, int constructed)
+{
+    int gil = py.GILStateEnsure();
+    PyObj *slave = dict ? py.DictGetItemString(dict, "claimed") : NULL; /* borrowed */
+    if (constructed) {
+        if (h->slave) py.DecRef(h->slave);
+        h->slave = NULL;
+        if (slave && slave != py.None) {
+            py.IncRef(slave);
+            h->slave = slave;
+        }
+    }
+    if (dict) py.DictSetItemString(dict, "claimed", py.None);
+    py.GILStateRelease(gil);
+    pthread_mutex_unlock(&g_claim);
+}
+
 static fmi2Component hot_Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
                                      fmi2String uri, const fmi2CallbackFunctions *cb,
                                      fmi2Boolean visible, fmi2Boolean logging)
@@ -133,23 +165,9 @@ static fmi2Component hot_Instantiate(fmi2String name, fmi2Type type, fmi2String 
     h->cb = cb;
     const char *env = getenv("SUSPENSION_FMU_HOT");
     h->python_only = env && strcmp(env, "0") == 0;
-    pthread_mutex_lock(&g_claim);
-    int gil = py.GILStateEnsure();
-    PyObj *mod = py.ImportAddModule(HOT_MODULE); /* borrowed; in sys.modules from now on */
-    PyObj *dict = mod ? py.ModuleGetDict(mod) : NULL;
-    if (dict) py.DictSetItemString(dict, "claimed", py.None);
-    else py.ErrClear();
-    py.GILStateRelease(gil);
+    PyObj *dict = claim_begin();
     h->pfmu = pythonfmu.Instantiate(name, type, guid, uri, cb, visible, logging);
-    gil = py.GILStateEnsure();
-    PyObj *slave = dict ? py.DictGetItemString(dict, "claimed") : NULL; /* borrowed */
-    if (slave && slave != py.None && h->pfmu) {
-        py.IncRef(slave);
-        h->slave = slave;
-    }
-    if (dict) py.DictSetItemString(dict, "claimed", py.None);
-    py.GILStateRelease(gil);
-    pthread_mutex_unlock(&g_claim);
+    claim_end(h, dict, h->pfmu != NULL);
     if (!h->pfmu) {
         free(h->name);
         free(h);
@@ -202,7 +220,17 @@ static fmi2Status hot_ExitInitializationMode(fmi2Component c) { IN_PYTHON0(ExitI
 
 static fmi2Status hot_Terminate(fmi2Component c) { IN_PYTHON0(Terminate); }
 
-static fmi2Status hot_Reset(fmi2Component c) { IN_PYTHON0(Reset); }
+/* pythonfmu's fmi2Reset constructs a new slave: the instance follows it. */
+static fmi2Status hot_Reset(fmi2Component c)
+{
+    Hot *h = hot_of(c);
+    leave(h);
+    PyObj *dict = claim_begin();
+    fmi2Status st = pythonfmu.Reset(h->pfmu);
+    claim_end(h, dict, 1);
+    enter(h);
+    return st;
+}
 
 static fmi2Status hot_GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                               fmi2Real value[])

@@ -14,11 +14,25 @@ For each model and motion (`heave`, `6dof`, `steer`: benchmarks/bench_step.py's)
 - threads: two corners (core) and two FMU instances, each stepped on its own thread, against
   one alone (ratio of wall times; 1.0 is perfect parallelism, 2.0 none).
 
-The Python-step FMU is the same build without the compiled step (build_fmu(compiled_step=False)):
-what every FMU was before it. The `native` rows are the Python-free FMU (build_fmu(runtime=
-"native")): no core figures (its core is the compiled step), the FMU figures as for the others,
-and its first instantiate + initialize in a fresh process (tools/startup_time.py). Its floor, a
-C Reference FMU, is benchmarks/bench_cosim.py's (it needs the Reference FMUs' source).
+Four builds or setups per model (the `step` column):
+
+- `py`: the Python step, the same build without the compiled step (build_fmu(compiled_step=
+  False)): what every FMU was before issue 10;
+- `C`: the default Python FMU with its hot path switched off (SUSPENSION_FMU_HOT=0 at
+  instantiate): pythonfmu calls the slave, whose core calls the compiled step through ctypes
+  (the FMU as it stood before the hot path);
+- `hot`: the default Python FMU as it ships: once initialized, doStep, setReal of inputs and
+  getReal run in the shim's compiled model side without Python (native/python_hot.c); its core
+  is `C`'s, so no core figures;
+- `native`: the Python-free FMU (build_fmu(runtime="native")): no core figures (its core is
+  the compiled step), the FMU figures as for the others, and its first instantiate +
+  initialize in a fresh process (tools/startup_time.py). Its floor, a C Reference FMU, is
+  benchmarks/bench_cosim.py's (it needs the Reference FMUs' source).
+
+The goals (issue 10) are printed last, each with its figure: the master loop of the Python FMU
+within 3x the empty pythonfmu FMU's, simulate_fmu within 1.5x an empty FMU with as many
+outputs, two FMU instances on two threads within 1.3x one alone, the native start-up below
+50 ms.
 """
 
 import argparse
@@ -47,6 +61,11 @@ MASTER = ([f"chassis.{q}.{c}" for q in ("force", "moment") for c in "xyz"]
           + [f"wheel.rotation.{r}{c}" for r in "xyz" for c in "xyz"]
           + [f"tyre.contact.{c}" for c in "xyz"])
 US = 1e6
+HOT_OFF = {bench_step.HOT_SWITCH: "0"}
+# (label, build, core: Corner(native=...) or None for no core figures, environment at instantiate)
+VARIANTS = (("py", "py", False, {}), ("C", "C", True, HOT_OFF), ("hot", "C", None, {}),
+            ("native", "native", None, {}))
+GOAL_LOOP, GOAL_SIMULATE, GOAL_THREADS, GOAL_STARTUP = 3.0, 1.5, 1.3, 50e-3
 
 EMPTY_N = '''
 from pythonfmu import Fmi2Causality, Fmi2Slave, Real
@@ -79,12 +98,13 @@ def core_step(model, case, steps, native):
     return advance, outputs
 
 
-def open_slave(fmu, name="bench"):
+def open_slave(fmu, name="bench", env=None):
     md = fmpy.read_model_description(fmu)
     folder = fmpy.extract(fmu)
     slave = FMU2Slave(guid=md.guid, unzipDirectory=folder,
                       modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
-    slave.instantiate()
+    with bench_step.environment(env or {}):
+        slave.instantiate()
     slave.setupExperiment(startTime=0.0)
     slave.enterInitializationMode()
     slave.exitInitializationMode()
@@ -92,9 +112,9 @@ def open_slave(fmu, name="bench"):
     return slave, folder, refs
 
 
-def master_loop(fmu, steps, names):
+def master_loop(fmu, steps, names, env=None):
     """Per-step cost of doStep + getReal(names) (those the FMU has), best of three."""
-    slave, folder, refs = open_slave(fmu)
+    slave, folder, refs = open_slave(fmu, env=env)
     vrs = [refs[n] for n in names if n in refs] or [0]
     t = [0.0]
 
@@ -176,9 +196,9 @@ def core_work(model, native):
     return make
 
 
-def fmu_work(fmu, opened):
+def fmu_work(fmu, opened, env):
     def make():
-        slave, folder, refs = open_slave(fmu, name=f"thread{len(opened)}")
+        slave, folder, refs = open_slave(fmu, name=f"thread{len(opened)}", env=env)
         opened.append((slave, folder))
         vrs = [refs[n] for n in MASTER if n in refs]
         t = [0.0]
@@ -229,23 +249,28 @@ def main():
                   f"{'simulate':>9} {'x empty-N':>9} {'loop 30':>8} {'x empty':>8} {'x realtime':>10}")
         print(header)
         print("-" * (len(header) - 1))
+        goals = {"loop": [], "simulate": [], "threads": [], "startup": []}
         for name in args.models:
             model = load_model(ROOT / "models" / f"{name}.toml")
             cases = ["heave", "6dof"] + (["steer"] if model.steering else [])
             for case in cases:
-                for step, native in (("py", False), ("C", True), ("native", None)):
-                    if native is None:  # the Python-free FMU: no core of its own to time
+                for step, build, native, env in VARIANTS:
+                    if native is None:  # the same core as another row's, or none of its own
                         core_text = f"{'-':>9} {'-':>9}"
                     else:
                         advance, out = core_step(model, case, n, native)
                         core_text = f"{advance * US:8.1f}u {out * US:8.1f}u"
-                    with contextlib.redirect_stdout(io.StringIO()):  # fmpy prints "missing input" lines
-                        sim = bench_step.simulate_figure(fmus[name, step], n, case)[0]
-                    loop = master_loop(fmus[name, step], n, MASTER) if case == "heave" else None
+                    with contextlib.redirect_stdout(io.StringIO()), bench_step.environment(env):
+                        sim = bench_step.simulate_figure(fmus[name, build], n, case)[0]  # fmpy prints "missing input" lines
+                    loop = master_loop(fmus[name, build], n, MASTER, env) if case == "heave" else None
                     loop_text = f"{loop * US:7.1f}u {loop / e_loop:8.2f}" if loop else f"{'':8} {'':8}"
                     print(f"{name:16} {case:6} {step:6} {core_text} "
                           f"{sim * US:8.1f}u {sim / e_sim[outputs[name]]:9.2f} {loop_text} "
                           f"{1e-3 / sim:10.1f}", flush=True)
+                    if step in ("hot", "native"):
+                        goals["simulate"].append((f"{name} {case} {step}", sim / e_sim[outputs[name]]))
+                        if loop and step == "hot":
+                            goals["loop"].append((f"{name} {step}", loop / e_loop))
         print("\nthe compiled step alone: 50 s of 1 ms internal steps in one call (chassis yawing at 0.3 rad/s, "
               "wheel spinning at 30 rad/s), best of three")
         for name in args.models:
@@ -255,16 +280,18 @@ def main():
         for name in args.models:
             model = load_model(ROOT / "models" / f"{name}.toml")
             figures = []
-            for step, native in (("py", False), ("C", True), ("native", None)):
+            for step, build, native, env in VARIANTS:
                 core_ratio = threaded(core_work(model, native), n) if native is not None else None
                 opened = []
-                fmu_ratio = threaded(fmu_work(fmus[name, step], opened), n)
+                fmu_ratio = threaded(fmu_work(fmus[name, build], opened, env), n)
                 for slave, folder in opened:
                     slave.terminate()
                     slave.freeInstance()
                     shutil.rmtree(folder, ignore_errors=True)
                 core_text = f"core {core_ratio:.2f}, " if core_ratio is not None else ""
                 figures.append(f"{step}: {core_text}FMU loop {fmu_ratio:.2f}")
+                if step in ("hot", "native"):
+                    goals["threads"].append((f"{name} {step}", fmu_ratio))
             figures.append(f"kernel {threaded(kernel_work(model), n):.2f}")
             print(f"{name:16} " + "; ".join(figures), flush=True)
         print("\nfirst instantiate + initialize in a fresh process (fmpy FMU2Slave; goal for native: below 50 ms)")
@@ -272,7 +299,30 @@ def main():
             for step in ("C", "native"):
                 seconds = startup_time(fmus[name, step])
                 print(f"{name:16} {step:6} {seconds * 1e3:8.1f} ms", flush=True)
+                if step == "native":
+                    goals["startup"].append((name, seconds))
+        print_goals(goals)
 
+
+def print_goals(goals):
+    """Each goal of issue 10 this benchmark measures, with its worst figure and the verdict."""
+    lines = (("loop", f"master loop of the Python FMU (hot) within {GOAL_LOOP:g}x the empty pythonfmu FMU's",
+              GOAL_LOOP, "x"),
+             ("simulate", f"simulate_fmu within {GOAL_SIMULATE:g}x an empty FMU with as many outputs",
+              GOAL_SIMULATE, "x"),
+             ("threads", f"two FMU instances on two threads within {GOAL_THREADS:g}x one alone",
+              GOAL_THREADS, "x"),
+             ("startup", f"native first instantiate + initialize below {GOAL_STARTUP * 1e3:g} ms",
+              GOAL_STARTUP, "s"))
+    print("\ngoals (issue 10): the worst figure of each, and every figure")
+    for key, text, limit, unit in lines:
+        figures = goals[key]
+        if not figures:
+            continue
+        worst_label, worst = max(figures, key=lambda f: f[1])
+        shown = (lambda v: f"{v * 1e3:.1f} ms") if unit == "s" else (lambda v: f"{v:.2f}x")
+        print(f"{text}: worst {shown(worst)} ({worst_label}): {'met' if worst <= limit else 'NOT met'}")
+        print("  " + ", ".join(f"{label} {shown(v)}" for label, v in figures))
 
 if __name__ == "__main__":
     main()

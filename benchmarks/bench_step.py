@@ -14,7 +14,9 @@ that does nothing, packaged the same way (pythonfmu, the project's shim).
 """
 
 import argparse
+import contextlib
 import faulthandler
+import os
 import pathlib
 import shutil
 import sys
@@ -47,6 +49,24 @@ class empty(Fmi2Slave):
         return True
 '''
 COUPLING = [f"chassis.{q}.{c}" for q in ("force", "moment") for c in "xyz"]
+
+
+HOT_SWITCH = "SUSPENSION_FMU_HOT"  # "0" at fmi2Instantiate: a Python FMU without its hot path
+
+
+@contextlib.contextmanager
+def environment(values):
+    """os.environ with `values` set (FMUs read SUSPENSION_FMU_HOT when instantiated)."""
+    before = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in before.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def best(fn, repeats=3):

@@ -114,7 +114,7 @@ HOT_SWITCH = "SUSPENSION_FMU_HOT"  # 0 at fmi2Instantiate: the Python FMU steps 
 
 
 def instantiate(fmu: Fmu, name="inst", logger: Logger | None = None,
-                python_only=False) -> FMU2Slave:
+                python_only=False, logging_on=False) -> FMU2Slave:
     """An instance; `python_only`: of a Python FMU without its hot path (native/python_hot.c),
     the reference the compiled model side is tested against."""
     slave = FMU2Slave(guid=fmu.guid, unzipDirectory=str(fmu.dir), modelIdentifier=fmu.id,
@@ -123,7 +123,7 @@ def instantiate(fmu: Fmu, name="inst", logger: Logger | None = None,
     if python_only:
         os.environ[HOT_SWITCH] = "0"
     try:
-        slave.instantiate(callbacks=logger.callbacks if logger else None)
+        slave.instantiate(callbacks=logger.callbacks if logger else None, loggingOn=logging_on)
     finally:
         if python_only:
             if before is None:

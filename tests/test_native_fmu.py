@@ -29,7 +29,11 @@ and driven through the same calls:
   with no python3 reachable (and no library of Python loaded) and gets fmpy's numbers bit for
   bit, fmpy validate and VDMCheck2 find nothing;
 - threads: two instances (native, and Python on the hot path) stepped on two threads give what
-  they give one after the other.
+  they give one after the other;
+- the hot path itself: an instance of the Python FMU logs (logAll) that it steps on it once
+  initialized, and only then, or that it steps in Python with SUSPENSION_FMU_HOT=0; a hand-over
+  the slave refuses is a warning, the instance steps on in Python and is freed cleanly, in a
+  process that ran the FMU before from a folder now removed (fmpy's simulate_fmu).
 
 The start-up time of the native FMU is not measured here (no timed tests):
 tools/startup_time.py prints it.
@@ -44,6 +48,7 @@ import shutil
 import signal
 import struct
 import subprocess
+import sys
 import threading
 import zipfile
 from pathlib import Path
@@ -561,3 +566,109 @@ def test_two_threads_step_as_one_after_the_other(pairs, runtime):
         t.join()
     assert threaded[0] == serial[0] and threaded[1] == serial[1]
     assert serial[0] != serial[1]
+
+
+# -- the hot path -----------------------------------------------------------------------------------
+
+HOT_ON = "the compiled corner (corner_fmu.c) steps this instance"
+HOT_OFF = "this instance steps in Python (SUSPENSION_FMU_HOT=0)"
+
+
+def logged(logger, text):
+    return [m for _, _, _, m in logger.messages if text in m]
+
+
+@pytest.mark.parametrize("python_only", [False, True])
+def test_the_python_fmu_says_which_path_it_steps_on(pairs, python_only):
+    fmu = pairs["double_wishbone"].python
+    logger = Logger()
+    slave = instantiate(fmu, "hot", logger, python_only=python_only, logging_on=True)
+    try:
+        slave.setDebugLogging(True, ["logAll"])
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        assert not logged(logger, HOT_ON)  # no corner to hand over before initialization ends
+        slave.exitInitializationMode()
+        for k in range(5):
+            slave.doStep(k * 1e-3, 1e-3)
+        state = slave.getFMUstate()  # runs in Python: the state goes back and forth
+        slave.doStep(5e-3, 1e-3)
+        slave.setFMUstate(state)
+        slave.freeFMUstate(state)
+        slave.terminate()
+    finally:
+        slave.freeInstance()
+    assert len(logged(logger, HOT_ON)) == (0 if python_only else 1), logger.messages
+    assert len(logged(logger, HOT_OFF)) == (1 if python_only else 0), logger.messages
+    assert not logger.errors() and not [m for m in logger.messages if m[1] == 1], logger.messages
+
+
+REFUSED_HAND_OVER = r"""
+import json, pathlib, shutil, sys, tempfile
+from fmpy import extract, read_model_description, simulate_fmu
+from fmpy.fmi2 import FMU2Slave
+sys.path.insert(0, sys.argv[2])
+from fmu_helpers import Logger
+fmu, work = sys.argv[1], pathlib.Path(sys.argv[3])
+first = simulate_fmu(fmu, stop_time=0.01, step_size=1e-3)  # from a folder it then removes
+folder = extract(fmu, str(work / "patched"))
+hot = next(pathlib.Path(folder, "resources").glob("*/hot.py"))
+text = hot.read_text()
+marker = "    kernel = slave.core.kernel"
+assert marker in text
+hot.write_text(text.replace(marker, "    raise RuntimeError('refused for the test')\n" + marker))
+tag = "_" + pathlib.Path(folder, "resources", "slavemodule.txt").read_text().strip().rsplit("_", 1)[1]
+for name in list(sys.modules):  # the first run imported the FMU's modules (all named ..._<tag>)
+    if name.split(".")[0].endswith(tag):
+        del sys.modules[name]
+md = read_model_description(fmu)
+logger = Logger()
+slave = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
+                  instanceName="refused")
+slave.instantiate(callbacks=logger.callbacks, loggingOn=True)
+slave.setupExperiment(startTime=0.0)
+slave.enterInitializationMode()
+slave.exitInitializationMode()
+vr = {v.name: v.valueReference for v in md.modelVariables}
+rows = []
+for k in range(10):
+    slave.doStep(k * 1e-3, 1e-3)
+    rows.append(slave.getReal([vr["chassis.force.z"], vr["tyre.force.z"]]))
+slave.terminate()
+slave.freeInstance()
+print(json.dumps({"messages": [m[1:] for m in logger.messages], "rows": rows,
+                  "first": [first["chassis.force.z"][-1], first["tyre.force.z"][-1]]}))
+"""
+
+
+def test_a_refused_hand_over_is_a_warning_and_the_instance_steps_in_python(pairs, tmp_path):
+    """In a child process (it imports a patched copy of the FMU's modules): the warning names
+    the reason, nothing else is logged, the outputs are the Python FMU's own, and the host
+    survives fmi2FreeInstance (pythonfmu crashed there when a message was queued outside its
+    calls)."""
+    fmu = pairs["swing_arm"].python
+    child = subprocess.run([sys.executable, "-c", REFUSED_HAND_OVER,
+                            str(fmu.path), str(ROOT / "tests"), str(tmp_path)],
+                           capture_output=True, text=True, timeout=300)
+    assert child.returncode == 0, child.stderr[-3000:]
+    result = json.loads(child.stdout.strip().splitlines()[-1])
+    warnings = [m for status, _, m in result["messages"] if status == 1]
+    assert warnings == ["the corner cannot be handed to the compiled step: this instance steps in "
+                        "Python (RuntimeError: refused for the test)"], result["messages"]
+    assert [m for status, _, m in result["messages"] if status > 1] == []
+    reference = simulate_python_only(fmu, 10)
+    assert result["rows"][-1] == reference, (result["rows"][-1], reference)
+    assert result["first"] == reference  # the first run, on the hot path
+
+
+def simulate_python_only(fmu, n):
+    slave = instantiate(fmu, "reference", Logger(), python_only=True)
+    try:
+        initialize(slave, fmu)
+        for k in range(n):
+            slave.doStep(k * 1e-3, 1e-3)
+        values = slave.getReal([fmu.vr["chassis.force.z"], fmu.vr["tyre.force.z"]])
+        slave.terminate()
+    finally:
+        slave.freeInstance()
+    return values

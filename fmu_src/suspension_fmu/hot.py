@@ -17,15 +17,17 @@ from pathlib import Path
 import numpy as np
 
 HEADER = Path(__file__).with_name("native") / "corner_fmu.h"
+# Read at import: a second extraction of the same FMU in one process reuses this module, and
+# the folder it was imported from may be gone by then (fmpy's simulate_fmu removes its own).
+_TEXT = HEADER.read_text()
 _layout = None
 
 
 def layout(kernel):
-    """(enums, defines) of corner_fmu.h, read with the core's `kernel` reader (once)."""
+    """(enums, defines) of corner_fmu.h, parsed with the core's `kernel` reader (once)."""
     global _layout
     if _layout is None:
-        text = HEADER.read_text()
-        _layout = kernel.read_enums(text), kernel.read_defines(text)
+        _layout = kernel.read_enums(_TEXT), kernel.read_defines(_TEXT)
     return _layout
 
 
@@ -89,9 +91,10 @@ def special_roles():
 def image(slave):
     """The bytes the shim builds its hot corner from, or None when the slave has no corner yet
     (or it steps in Python only: no compiled step loaded). Writes the exchange block."""
-    corner, kernel = slave.corner, slave.core.kernel
+    corner = slave.corner
     if corner is None or corner._kernel is None:
         return None
+    kernel = slave.core.kernel  # imported with the corner's compiled step
     enums, _ = layout(kernel)
     S, Z = kernel.S, enums["corner_saved"]
     cache = getattr(slave, "_hot", None)

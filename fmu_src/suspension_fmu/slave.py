@@ -22,7 +22,6 @@ import sys
 from pathlib import Path
 
 from . import hot, interface
-from .fmi2slave import ERROR, WARNING
 from .guards import GuardedSlave, Refused, checked, is_number, never_raises
 
 MODEL_FILE = "model.json"  # the parsed model file (model.toml beside it is for people)
@@ -75,22 +74,25 @@ class SuspensionSlave(GuardedSlave):
 
     # -- the hot path: the shim steps the initialized corner in C (suspension_fmu/hot.py) -----
 
+    # Neither logs: pythonfmu 0.7.0 forwards its log queue only inside its own calls, and an
+    # entry queued between them (the shim calls these outside pythonfmu) crashes its
+    # fmi2FreeInstance. A refusal comes back as a string, which the shim logs itself.
+
     def _hot_image(self):
-        """The corner for the shim's compiled model side, or None (then it calls Python)."""
+        """The corner for the shim's compiled model side: bytes, None while there is none, or
+        why it cannot be handed over (a str; the instance then steps in Python)."""
         try:
             return hot.image(self)
         except Exception as exc:  # noqa: BLE001 - never raise into the shim
-            self.log(f"the corner cannot be handed to the compiled step ({type(exc).__name__}: "
-                     f"{exc}): this instance steps in Python", status=WARNING)
-            return None
+            return f"{type(exc).__name__}: {exc}"
 
     def _hot_pull(self):
-        """Take back the state the compiled steps left in the exchange block."""
+        """Take back the state the compiled steps left in the exchange block: None, or why not."""
         try:
             hot.pull(self)
+            return None
         except Exception as exc:  # noqa: BLE001
-            self.log(f"the state of the compiled steps cannot be taken back ({type(exc).__name__}: "
-                     f"{exc})", status=ERROR)
+            return f"{type(exc).__name__}: {exc}"
 
     # -- errors -----------------------------------------------------------------------------
 

@@ -5,7 +5,7 @@
  *
  * Hot calls, without Python and without the GIL (instances on different threads step in
  * parallel): fmi2DoStep, fmi2SetReal of inputs only, fmi2GetReal, fmi2GetRealStatus. Their
- * checks and messages are corner_fmu.c's, which are slave.py's (tests/test_hot_path.py runs
+ * checks and messages are corner_fmu.c's, which are slave.py's (tests/test_native_fmu.py runs
  * the cases and the faults both ways). Every other call - and fmi2SetReal of a parameter -
  * runs in Python: the shim first writes the instance's state into the slave's exchange block
  * and the slave takes it back (hot.pull); after the call the slave hands its corner over again
@@ -13,9 +13,13 @@
  *
  * The slave is found as the one object the FMU's __init__ registers in the module
  * HOT_MODULE.claimed while the shim instantiates or resets it (serialised by g_claim). Slaves
- * that do not register (the vehicle's block FMUs) always run in Python. SUSPENSION_FMU_HOT=0 in the
- * environment at fmi2Instantiate keeps an instance in Python (the reference the hot path is
- * tested against).
+ * that do not register (the vehicle's block FMUs) always run in Python. SUSPENSION_FMU_HOT=0
+ * in the environment at fmi2Instantiate keeps an instance in Python (the reference the hot
+ * path is tested against). Which path an instance steps on is logged (logAll).
+ *
+ * The slave's hand-over methods never log: pythonfmu 0.7.0 forwards the slave's log queue only
+ * within its own calls, and an entry queued between them crashed its fmi2FreeInstance. They
+ * return why they refuse, and this file logs it.
  */
 #define _GNU_SOURCE
 #include "corner_fmu.h"
@@ -41,7 +45,9 @@ typedef struct {
     CornerData *d;
     CornerModel *C;                 /* non-NULL: the hot path holds the state */
     double *exchange;               /* the slave's exchange block (corner_saved) */
-    int python_only;                /* SUSPENSION_FMU_HOT=0 */
+    int python_only;                /* SUSPENSION_FMU_HOT=0, or a refused hand-over */
+    int lost;                       /* the slave could not take the state back: until fmi2Reset */
+    int told;                       /* the path the instance steps on is logged (logAll) */
 } Hot;
 
 static pthread_mutex_t g_claim = PTHREAD_MUTEX_INITIALIZER;
@@ -69,54 +75,100 @@ static void drop_corner(Hot *h)
     h->exchange = NULL;
 }
 
-/* Hand the state back to the slave before a call that runs in Python. */
-static void leave(Hot *h)
+/* Log what the slave's hand-over methods return instead of logging themselves (pythonfmu
+   forwards the slave's log queue only within its own calls). Needs no GIL. The logger is the
+   shim's, which takes the message as text (as pythonfmu passes it). */
+static void say(Hot *h, fmi2Status status, const char *what, const char *why)
 {
-    if (!h->C) return;
+    char text[1024];
+    snprintf(text, sizeof text, "%s (%s)", what, why);
+    h->cb->logger(h->cb->componentEnvironment, h->name, status,
+                  status == fmi2Error ? "logStatusError"
+                  : status == fmi2Warning ? "logStatusWarning" : "logAll", text);
+}
+
+/* The text of a str the slave returned, copied into out. The caller holds the GIL. */
+static void text_of(PyObj *r, char *out, size_t n)
+{
+    const char *s = py.UnicodeAsUTF8(r);
+    if (!s) py.ErrClear();
+    snprintf(out, n, "%s", s ? s : "no reason given");
+}
+
+/* Hand the state back to the slave before a call that runs in Python: 0, or -1 when the
+   slave could not take it (logged; the call then returns fmi2Error). */
+static int leave(Hot *h)
+{
+    if (h->lost) {
+        say(h, fmi2Error, "the instance lost its state", "an earlier hand-back failed: reset it");
+        return -1;
+    }
+    if (!h->C) return 0;
     corner_model_store(h->C, h->exchange);
+    char why[512] = "";
     int gil = py.GILStateEnsure();
     PyObj *r = call(h, "_hot_pull");
+    if (!r) snprintf(why, sizeof why, "the slave's _hot_pull raised");
+    else if (r != py.None) text_of(r, why, sizeof why);
     if (r) py.DecRef(r);
     py.GILStateRelease(gil);
     drop_corner(h);
+    if (!why[0]) return 0;
+    say(h, fmi2Error, "the state of the compiled steps cannot be handed back to Python", why);
+    h->lost = 1;
+    return -1;
 }
 
-/* Take the slave's corner over, if it has one. A hand-over the model side refuses is logged
-   as a warning and the instance stays in Python (slower, not wrong). */
+/* Take the slave's corner over, if it has one. A hand-over the slave or the model side
+   refuses is logged as a warning and the instance stays in Python (slower, not wrong). */
 static void enter(Hot *h)
 {
     if (!h->slave || h->python_only) return;
+    char why[512] = "";
     int gil = py.GILStateEnsure();
     PyObj *r = call(h, "_hot_image");
     char *bytes = NULL;
     long n = 0;
-    if (r && r != py.None) {
+    if (!r) {
+        snprintf(why, sizeof why, "the slave's _hot_image raised");
+    } else if (r != py.None) {
         bytes = py.BytesAsString(r);
         n = bytes ? py.BytesSize(r) : 0;
-        if (!bytes) py.ErrClear();
+        if (!bytes) {
+            py.ErrClear();
+            text_of(r, why, sizeof why);
+        }
     }
     double *image = n > (long)(F_HEADER * sizeof(double)) ? malloc((size_t)n) : NULL;
     if (image) memcpy(image, bytes, (size_t)n);
+    else if (bytes) snprintf(why, sizeof why, n > 0 ? "out of memory" : "an empty image");
     if (r) py.DecRef(r);
     py.GILStateRelease(gil);
-    if (!image) return;
-    char why[512];
-    const double *tables = (const double *)(uintptr_t)image[F_TABLES_AT];
-    h->d = tables ? corner_data_new(image, (size_t)n, tables, why, sizeof why) : NULL;
-    h->C = h->d ? corner_model_new(h->d, h->name, h->cb) : NULL;
-    if (!h->C) {
-        h->cb->logger(h->cb->componentEnvironment, h->name, fmi2Warning, "logStatusWarning",
-                      "the compiled corner refuses the slave's hand-over (%s): this instance "
-                      "steps in Python", h->d ? "out of memory" : (tables ? why : "no tables"));
-        corner_data_free(h->d);
-        free(image);
-        h->d = NULL;
-        h->python_only = 1;
+    if (image) {
+        const double *tables = (const double *)(uintptr_t)image[F_TABLES_AT];
+        if (!tables) snprintf(why, sizeof why, "no tables");
+        h->d = tables ? corner_data_new(image, (size_t)n, tables, why, sizeof why) : NULL;
+        h->C = h->d ? corner_model_new(h->d, h->name, h->cb) : NULL;
+        if (h->d && !h->C) snprintf(why, sizeof why, "out of memory");
+    }
+    if (h->C) {
+        h->image = image;
+        h->exchange = (double *)(uintptr_t)image[F_EXCHANGE_AT];
+        corner_model_load(h->C, h->exchange);
+        if (!h->told) {
+            h->told = 1;
+            say(h, fmi2OK, "the compiled corner (corner_fmu.c) steps this instance",
+                "fmi2DoStep, fmi2SetReal of inputs and fmi2GetReal without Python");
+        }
         return;
     }
-    h->image = image;
-    h->exchange = (double *)(uintptr_t)image[F_EXCHANGE_AT];
-    corner_model_load(h->C, h->exchange);
+    corner_data_free(h->d);
+    free(image);
+    h->d = NULL;
+    if (why[0]) {
+        say(h, fmi2Warning, "the corner cannot be handed to the compiled step: this instance steps in Python", why);
+        h->python_only = 1;
+    }
 }
 
 /* ------------------------------------------------------------------------------------------ */
@@ -173,6 +225,8 @@ static fmi2Component hot_Instantiate(fmi2String name, fmi2Type type, fmi2String 
         free(h);
         return NULL;
     }
+    if (h->slave && h->python_only)
+        say(h, fmi2OK, "this instance steps in Python", "SUSPENSION_FMU_HOT=0");
     return h;
 }
 
@@ -194,7 +248,7 @@ static void hot_FreeInstance(fmi2Component c)
 #define IN_PYTHON(fn, ...)                                                                     \
     do {                                                                                       \
         Hot *h_ = hot_of(c);                                                                   \
-        leave(h_);                                                                             \
+        if (leave(h_)) return fmi2Error;                                                       \
         fmi2Status st_ = pythonfmu.fn(h_->pfmu, __VA_ARGS__);                                  \
         enter(h_);                                                                             \
         return st_;                                                                            \
@@ -202,7 +256,7 @@ static void hot_FreeInstance(fmi2Component c)
 #define IN_PYTHON0(fn)                                                                         \
     do {                                                                                       \
         Hot *h_ = hot_of(c);                                                                   \
-        leave(h_);                                                                             \
+        if (leave(h_)) return fmi2Error;                                                       \
         fmi2Status st_ = pythonfmu.fn(h_->pfmu);                                               \
         enter(h_);                                                                             \
         return st_;                                                                            \
@@ -224,7 +278,8 @@ static fmi2Status hot_Terminate(fmi2Component c) { IN_PYTHON0(Terminate); }
 static fmi2Status hot_Reset(fmi2Component c)
 {
     Hot *h = hot_of(c);
-    leave(h);
+    h->lost = 0;
+    leave(h); /* the state is dropped anyway */
     PyObj *dict = claim_begin();
     fmi2Status st = pythonfmu.Reset(h->pfmu);
     claim_end(h, dict, 1);

@@ -133,6 +133,12 @@ def normalised(text: str) -> str:
     return _POINTER.sub("0x?", text)
 
 
+#: What the Python FMU logs (logAll) about the path an instance steps on (native/python_hot.c):
+#: not part of any call's answer, so left out of the record.
+HOT_ON = "the compiled corner (corner_fmu.c) steps this instance"
+HOT_OFF = "this instance steps in Python (SUSPENSION_FMU_HOT=0)"
+
+
 class Recorder:
     """One instance of an FMU and the record of the calls made on it: (call, status, messages
     [(status, category, text)]), and the numbers read back (label, names, values)."""
@@ -154,7 +160,8 @@ class Recorder:
             result, status = getattr(self.slave, what)(*args), 0
         except FMICallException as exc:
             result, status = None, exc.status
-        self.calls.append((what, status, [(s, c, normalised(t)) for _, s, c, t in self.logger.messages]))
+        self.calls.append((what, status, [(s, c, normalised(t)) for _, s, c, t in self.logger.messages
+                                          if not t.startswith((HOT_ON, HOT_OFF))]))
         return result
 
     @property

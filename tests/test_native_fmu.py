@@ -61,8 +61,8 @@ from fmpy.util import read_csv
 from fmpy.validation import validate_fmu
 
 from fmu_helpers import VDMCHECK, Logger, initialize, instantiate, run
-from native_faults import (AGREE, PAIRS, SCENARIOS, Recorder, build_pairs, disagreement,
-                           normalised, play, status_calls)
+from native_faults import (AGREE, HOT_OFF, HOT_ON, PAIRS, SCENARIOS, Recorder, build_pairs,
+                           disagreement, normalised, play, status_calls)
 
 ROOT = Path(__file__).resolve().parents[1]
 CASES = ROOT / "cases"
@@ -569,10 +569,6 @@ def test_two_threads_step_as_one_after_the_other(pairs, runtime):
 
 
 # -- the hot path -----------------------------------------------------------------------------------
-
-HOT_ON = "the compiled corner (corner_fmu.c) steps this instance"
-HOT_OFF = "this instance steps in Python (SUSPENSION_FMU_HOT=0)"
-
 
 def logged(logger, text):
     return [m for _, _, _, m in logger.messages if text in m]

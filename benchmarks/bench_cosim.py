@@ -25,9 +25,12 @@ without one the corners' figures are printed and the floor is skipped.
 
 Corners: the HMMWV's four (models/vehicles/hmmwv.toml: hmmwv_front left and mirrored,
 hmmwv_rear left and mirrored), at rest at their ride height with a 10 mm road step at t = 0
-(road.z = 0.01 m before initialization), in three builds: the Python step
-(build_fmu(compiled_step=False)), the compiled step (the default build), and the Python-free
-native variant (build_fmu(runtime="native")) where the build offers it.
+(road.z = 0.01 m before initialization), in four variants: the Python step
+(build_fmu(compiled_step=False)); the default build with its hot path off
+(SUSPENSION_FMU_HOT=0: the slave's core calls the compiled step through ctypes, the FMU as it
+stood before the hot path); the default build as it ships, on its hot path (doStep, setReal of
+inputs and getReal in the shim's compiled model side, no Python); and the Python-free native
+variant (build_fmu(runtime="native")) where the build offers it.
 
 Goals (issue 10): the master loop of the native variant within 3x the C floor; four corners in
 libcosim at 30x real time or within 2x of four C floor FMUs, whichever is slower. The floor of
@@ -55,7 +58,7 @@ from fmpy.fmi2 import FMU2Slave  # noqa: E402
 
 import reference_fmus  # noqa: E402
 from bench_native import MASTER  # noqa: E402
-from bench_step import best  # noqa: E402
+from bench_step import best, environment  # noqa: E402
 from suspension_fmu.build import build_fmu  # noqa: E402
 from vehicle.build import corner_nodes  # noqa: E402
 from vehicle.data import CORNERS, load_vehicle  # noqa: E402
@@ -64,8 +67,11 @@ STEP_NS = 1_000_000  # 1 ms, on libcosim's integer-nanosecond time base
 STEP = STEP_NS / 1e9
 CORNER_START = {"road.z": 0.01}  # a 10 mm road step at t = 0
 VEHICLE = ROOT / "models" / "vehicles" / "hmmwv.toml"
-VARIANTS = {"python step": {"compiled_step": False}, "compiled step": {},
-            "native": {"runtime": "native"}}
+# variant: (build options, environment at instantiate); variants with the same options share a build
+VARIANTS = {"python step": ({"compiled_step": False}, {}),
+            "compiled, no hot": ({}, {"SUSPENSION_FMU_HOT": "0"}),
+            "hot path": ({}, {}),
+            "native": ({"runtime": "native"}, {})}
 LOOP_CORNERS = ("fl", "rl")  # the master loop on one front and one rear corner (a mirror costs the same)
 GOAL_LOOP, GOAL_RTF, GOAL_COSIM = 3.0, 30.0, 2.0
 US = 1e6
@@ -84,15 +90,20 @@ def build_corners(dist, progress=print):
     vehicle = load_vehicle(VEHICLE)
     tables = reference_fmus.cache_root().parent / "bench-tables"
     nodes = {name: corner_nodes(vehicle.corners[name].model, tables, progress) for name in CORNERS}
-    built = {}
-    for variant, options in VARIANTS.items():
+    built, by_options = {}, {}
+    for variant, (options, _) in VARIANTS.items():
+        key = repr(sorted(options.items()))
+        if key in by_options:
+            built[variant] = by_options[key]
+            continue
         progress(f"building the four corners, {variant} ...")
         try:
-            built[variant] = {name: build_fmu(c.path, dist / variant.replace(" ", "_"), progress=quiet,
-                                              mirrored=c.mirrored, nodes=nodes[name], **options)
+            built[variant] = {name: build_fmu(c.path, dist / variant.replace(" ", "_").replace(",", ""),
+                                              progress=quiet, mirrored=c.mirrored, nodes=nodes[name], **options)
                               for name, c in vehicle.corners.items()}
         except (TypeError, NotImplementedError) as exc:
             built[variant] = f"{type(exc).__name__}: {exc}"
+        by_options[key] = built[variant]
     return vehicle, built
 
 
@@ -125,14 +136,15 @@ def variable_count(fmu):
 
 # -- the master loop -----------------------------------------------------------------------
 
-def master_loop(fmu, steps, pad=False):
+def master_loop(fmu, steps, pad=False, env=None):
     """Seconds per step of doStep(1 ms) + getReal(reads), best of three runs on one instance."""
     md, _ = model_of(fmu)
     folder = fmpy.extract(fmu)
     slave = FMU2Slave(guid=md.guid, unzipDirectory=folder,
                       modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
     try:
-        slave.instantiate()
+        with environment(env or {}):
+            slave.instantiate()
         start = start_values(fmu)
         if start:
             slave.setReal(list(start), list(start.values()))
@@ -160,7 +172,7 @@ def master_loop(fmu, steps, pad=False):
 
 # -- libcosim, in a child process ----------------------------------------------------------
 
-def libcosim(fmus, seconds, work):
+def libcosim(fmus, seconds, work, env=None):
     """{"rtf", "per_step", "first", "setup"} of one libcosim execution of `fmus` for `seconds`
     after its first step. The child runs with TMPDIR in `work`, so that the folders libcosim
     unpacks the FMUs into are this run's alone; reports any it left there, then removes them."""
@@ -172,7 +184,8 @@ def libcosim(fmus, seconds, work):
         "steps": round(seconds / STEP), "step_ns": STEP_NS}))
     before = set(scratch.iterdir())
     proc = subprocess.run([sys.executable, __file__, "--libcosim-child", str(request)],
-                          env={**os.environ, "TMPDIR": str(scratch)}, capture_output=True, text=True)
+                          env={**os.environ, **(env or {}), "TMPDIR": str(scratch)}, capture_output=True,
+                          text=True)
     left = sorted(p.name for p in set(scratch.iterdir()) - before if p.name.startswith("libcosim_"))
     shutil.rmtree(scratch, ignore_errors=True)
     lines = proc.stdout.strip().splitlines()
@@ -325,7 +338,7 @@ def main():
                 loop_base[small] = rows[-1][3]
         with contextlib.redirect_stdout(io.StringIO()):  # pythonfmu FMUs may print on start-up
             rows += [(f"{name} {vehicle.corners[name].path.stem} {variant}", fmus[name], len(MASTER),
-                      master_loop(fmus[name], args.steps))
+                      master_loop(fmus[name], args.steps, env=VARIANTS[variant][1]))
                      for variant, fmus in available.items() for name in LOOP_CORNERS]
         loop_base = {n: loop_base[n] for n in sorted(loop_base, key=lambda n: n != WIDE)}  # the floor first
         loop_table(rows, list(loop_base.items()))
@@ -340,7 +353,7 @@ def main():
         for name in references or {}:
             cosim_row(f"4 x {labels.get(name, f'{name} (C Reference FMU)')}", cosim[name], bases)
         for variant, fmus in available.items():
-            cosim[variant] = libcosim([fmus[n] for n in CORNERS], args.seconds, tmp)
+            cosim[variant] = libcosim([fmus[n] for n in CORNERS], args.seconds, tmp, env=VARIANTS[variant][1])
             cosim_row(f"4 corners, {variant}", cosim[variant], bases)
 
         print("\ngoals (issue 10)")
@@ -352,13 +365,13 @@ def main():
             print(f"master loop within {GOAL_LOOP:g}x the C floor (not measured):")
         for variant in VARIANTS:
             if variant not in available:
-                print(f"  {variant:14} not available")
+                print(f"  {variant:16} not available")
             elif WIDE not in loop_base:
-                print(f"  {variant:14} floor not measured")
+                print(f"  {variant:16} floor not measured")
             else:
                 worst = max(f for label, _, _, f in rows if label.endswith(" " + variant))
                 ratio = worst / loop_base[WIDE]
-                print(f"  {variant:14} {ratio:5.1f}x {WIDE}: {verdict(ratio <= GOAL_LOOP)}  "
+                print(f"  {variant:16} {ratio:5.1f}x {WIDE}: {verdict(ratio <= GOAL_LOOP)}  "
                       f"({worst / loop_base[small]:.1f}x {small})"
                       + ("  (the goal's variant)" if variant == "native" else ""))
         target = GOAL_RTF if floor is None else min(GOAL_RTF, floor["rtf"] / GOAL_COSIM)
@@ -372,17 +385,17 @@ def main():
         small_figures = dict(bases).get(small)
         for variant in VARIANTS:
             if variant not in available:
-                print(f"  {variant:14} not available")
+                print(f"  {variant:16} not available")
                 continue
             figures = cosim[variant]
             if "error" not in figures:
                 extra = f", {figures['per_step'] / floor['per_step']:.1f}x the floor's step" if floor else ""
                 beside = (f"  ({figures['per_step'] / small_figures['per_step']:.1f}x {small}'s)"
                           if small_figures else "")
-                print(f"  {variant:14} {figures['rtf']:6.1f}x real time{extra}: "
+                print(f"  {variant:16} {figures['rtf']:6.1f}x real time{extra}: "
                       f"{verdict(figures['rtf'] >= target)}{beside}")
             else:
-                print(f"  {variant:14} failed")
+                print(f"  {variant:16} failed")
 
 
 if __name__ == "__main__":

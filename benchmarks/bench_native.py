@@ -12,7 +12,10 @@ For each model and motion (`heave`, `6dof`, `steer`: benchmarks/bench_step.py's)
 - the empty pythonfmu FMU (bench_step.py's) in the same loop, and an empty FMU with as many
   outputs as the model in simulate_fmu: the floors the issue's goals are ratios to;
 - threads: two corners (core) and two FMU instances, each stepped on its own thread, against
-  one alone (ratio of wall times; 1.0 is perfect parallelism, 2.0 none).
+  one alone (ratio of wall times; 1.0 is perfect parallelism, 2.0 none): from Python threads
+  through fmpy (whose wrapper holds the GIL around every call, so this is fmpy's floor too),
+  and from C threads (benchmarks/thread_host.c, compiled here with cc: a master as libcosim or
+  a commercial tool is, the goal's figure).
 
 Four builds or setups per model (the `step` column):
 
@@ -212,6 +215,42 @@ def fmu_work(fmu, opened, env):
     return make
 
 
+THREAD_HOST = ROOT / "benchmarks" / "thread_host.c"
+FMI_HEADERS = ROOT / "fmu_src" / "suspension_fmu" / "native"
+
+
+def compile_thread_host(folder):
+    """benchmarks/thread_host.c built with cc into `folder`, or None without a compiler."""
+    import subprocess
+    exe = folder / "thread_host"
+    cc = shutil.which("cc")
+    if cc is None:
+        return None
+    subprocess.run([cc, "-O2", "-I", str(FMI_HEADERS), "-o", str(exe), str(THREAD_HOST), "-lpthread", "-ldl"],
+                   check=True)
+    return exe
+
+
+def c_threads(exe, fmu, steps, env):
+    """Two instances on two C threads over one alone (thread_host's best of three each). The
+    Python FMU loads this interpreter (SUSPENSION_FMU_PYTHON), whose environment has numpy."""
+    import os
+    import subprocess
+    md = fmpy.read_model_description(fmu)
+    folder = fmpy.extract(fmu)
+    try:
+        refs = {v.name: v.valueReference for v in md.modelVariables}
+        vrs = ",".join(str(refs[n]) for n in MASTER if n in refs)
+        out = subprocess.run([str(exe), folder, md.coSimulation.modelIdentifier, md.guid, str(steps), vrs],
+                             env={**os.environ, "SUSPENSION_FMU_PYTHON": sys.executable, **env},
+                             capture_output=True, text=True, timeout=600)
+        if out.returncode != 0:
+            return None
+        return float(out.stdout.split("ratio")[1].split()[0])
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
 def startup_time(fmu):
     """Seconds of the first instantiate + initialize, in a fresh process (tools/startup_time.py)."""
     import subprocess
@@ -249,7 +288,7 @@ def main():
                   f"{'simulate':>9} {'x empty-N':>9} {'loop 30':>8} {'x empty':>8} {'x realtime':>10}")
         print(header)
         print("-" * (len(header) - 1))
-        goals = {"loop": [], "simulate": [], "threads": [], "startup": []}
+        goals = {"loop": [], "simulate": [], "threads": [], "c_threads": [], "startup": []}
         for name in args.models:
             model = load_model(ROOT / "models" / f"{name}.toml")
             cases = ["heave", "6dof"] + (["steer"] if model.steering else [])
@@ -294,6 +333,18 @@ def main():
                     goals["threads"].append((f"{name} {step}", fmu_ratio))
             figures.append(f"kernel {threaded(kernel_work(model), n):.2f}")
             print(f"{name:16} " + "; ".join(figures), flush=True)
+        exe = compile_thread_host(tmp)
+        print("\nthreads from a C master (benchmarks/thread_host.c): two instances on two C threads / one alone, "
+              f"{10 * n} steps of doStep + getReal of 30 each, best of three"
+              + ("" if exe else ": no C compiler, not measured"))
+        for name in args.models if exe else []:
+            figures = []
+            for step, build, _, env in VARIANTS:
+                ratio = c_threads(exe, fmus[name, build], 10 * n, env)
+                figures.append(f"{step}: {'failed' if ratio is None else f'{ratio:.2f}'}")
+                if step in ("hot", "native") and ratio is not None:
+                    goals["c_threads"].append((f"{name} {step}", ratio))
+            print(f"{name:16} " + "; ".join(figures), flush=True)
         print("\nfirst instantiate + initialize in a fresh process (fmpy FMU2Slave; goal for native: below 50 ms)")
         for name in args.models:
             for step in ("C", "native"):
@@ -310,7 +361,9 @@ def print_goals(goals):
               GOAL_LOOP, "x"),
              ("simulate", f"simulate_fmu within {GOAL_SIMULATE:g}x an empty FMU with as many outputs",
               GOAL_SIMULATE, "x"),
-             ("threads", f"two FMU instances on two threads within {GOAL_THREADS:g}x one alone",
+             ("c_threads", f"two FMU instances on two C threads within {GOAL_THREADS:g}x one alone",
+              GOAL_THREADS, "x"),
+             ("threads", f"the same from Python threads through fmpy (its wrapper holds the GIL)",
               GOAL_THREADS, "x"),
              ("startup", f"native first instantiate + initialize below {GOAL_STARTUP * 1e3:g} ms",
               GOAL_STARTUP, "s"))

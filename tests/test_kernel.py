@@ -182,6 +182,29 @@ def test_motions_step_the_same_in_c_and_in_python(name, motion):
         assert load.min() == 0.0 and load[-1] > 0.0
 
 
+@pytest.mark.parametrize("motion", ("heave bump with lift-off", "moving rack"))
+def test_the_processor_specific_rows_give_the_baselines_bits(tmp_path, motion):
+    """reaction_rows has an AVX2 clone, chosen at load where the processor has it
+    (target_clones); -DCORNER_NO_ISA_CLONES builds the SSE2 baseline alone. Both multiply
+    then add in the same order: every output the same bits, the rack moving or not."""
+    baseline = kernel.open_library(kernel.compile_library(tmp_path / "baseline.so", ("-DCORNER_NO_ISA_CLONES",)))
+    runs = []
+    for lib in (None, baseline):
+        c = corner("hmmwv_front", native="required")
+        if lib is not None:
+            c._kernel = kernel.Kernel(c, lib, tables=c._kernel.tables)
+        c.set_inputs(schedule(motion, 0.0))
+        c.set_state(travel=c.equilibrium())
+        out = []
+        for k in range(300):
+            c.set_inputs(schedule(motion, k * 1e-3))
+            c.advance((k + 1) * 1e-3)
+            out.append(c.output_values())
+        runs.append(np.array(out))
+    assert runs[0].shape == runs[1].shape and np.ptp(runs[0], axis=0).max() > 0.0
+    assert np.array_equal(runs[0], runs[1])
+
+
 def test_external_wheel_load_steps_the_same():
     python, native = pair("hmmwv_front", external_tyre=True)
     out = [[], []]

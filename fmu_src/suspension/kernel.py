@@ -189,8 +189,9 @@ def source_hash():
     return digest.hexdigest()[:16]
 
 
-def compile_library(output):
-    """Compile corner_step.c into the shared library `output` (raises RuntimeError)."""
+def compile_library(output, flags=()):
+    """Compile corner_step.c into the shared library `output` (raises RuntimeError); `flags`
+    are added to CFLAGS (a test builds the baseline-only variant with -DCORNER_NO_ISA_CLONES)."""
     compiler = shutil.which(os.environ.get("CC", "cc"))
     if compiler is None:
         raise RuntimeError("no C compiler (cc, or $CC) to build the corner's compiled step")
@@ -199,7 +200,8 @@ def compile_library(output):
     with tempfile.TemporaryDirectory(prefix="corner_step_") as tmp:
         for path in (HEADER, SOURCE):
             shutil.copyfile(path, Path(tmp, path.name))
-        command = [compiler, *CFLAGS, f"-ffile-prefix-map={tmp}=.", "-o", "lib.so", SOURCE.name, "-lm"]
+        command = [compiler, *CFLAGS, *flags, f"-ffile-prefix-map={tmp}=.", "-o", "lib.so", SOURCE.name,
+                   "-lm"]
         result = subprocess.run(command, cwd=tmp, capture_output=True, text=True,
                                 env=dict(os.environ, LC_ALL="C", SOURCE_DATE_EPOCH="0"))
         if result.returncode != 0:
@@ -246,21 +248,26 @@ def load():
             _library = False
         else:
             try:
-                lib = ctypes.CDLL(str(path))
+                _library = open_library(path)
             except OSError as exc:
                 load_error = f"{path}: {exc}"
                 _library = False
                 return None
-            pointer = ctypes.POINTER(ctypes.c_double)
-            lib.corner_advance.argtypes = [pointer, pointer, pointer, pointer, ctypes.c_double,
-                                           ctypes.c_int, pointer]
-            lib.corner_advance.restype = ctypes.c_int
-            lib.corner_outputs.argtypes = [pointer, pointer, pointer, pointer, pointer, pointer]
-            lib.corner_outputs.restype = ctypes.c_int
-            lib.corner_check_layout.argtypes = [pointer, pointer, pointer]
-            lib.corner_check_layout.restype = ctypes.c_int
-            _library = lib
     return _library or None
+
+
+def open_library(path):
+    """The library at `path` through ctypes, its three entry points typed (raises OSError)."""
+    lib = ctypes.CDLL(str(path))
+    pointer = ctypes.POINTER(ctypes.c_double)
+    lib.corner_advance.argtypes = [pointer, pointer, pointer, pointer, ctypes.c_double,
+                                   ctypes.c_int, pointer]
+    lib.corner_advance.restype = ctypes.c_int
+    lib.corner_outputs.argtypes = [pointer, pointer, pointer, pointer, pointer, pointer]
+    lib.corner_outputs.restype = ctypes.c_int
+    lib.corner_check_layout.argtypes = [pointer, pointer, pointer]
+    lib.corner_check_layout.restype = ctypes.c_int
+    return lib
 
 
 def _pointer(array):

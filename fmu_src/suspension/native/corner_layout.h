@@ -98,7 +98,7 @@ enum corner_state {
 /* work: per instance, not state: what the rack weights give for one travel interval, kept
  * while the rack holds still (a held rack then costs what an unsteered corner does).
  *   W_BLOCK ...             [4][NSC] the scalars' coefficients at (W_U, W_I)
- *   W_BLOCK + 4 NSC ...     [4][NR][NA + 1] the reaction rows' cubic coefficients on
+ *   W_BLOCK + 4 NSC ...     [4][NA + 1][NR] the reaction rows' cubic coefficients on
  *                           interval W_ROWS_I at rack W_ROWS_U, highest power first
  * W_VALID = 0 (W_ROWS_VALID = 0) empties a cache. */
 enum corner_work {

@@ -585,10 +585,11 @@ static void continue_inputs(const Model *m, Hold *H, double step, double *st) {
 
 /* -- outputs (Corner.output_values) ------------------------------------------------------------ */
 
-/* The reaction rows' cubic coefficients on travel interval i at rack u: [4][NR][NB], highest
+/* The reaction rows' cubic coefficients on travel interval i at rack u: [4][NB][NR], highest
  * power first, from the rows' values and slopes at both ends (the Hermite cubic with the
  * spline's slopes is the spline: suspension.tables.Spline.coefficients), the rack weights
- * contracted first. Kept in the work block while (u, i) holds. */
+ * contracted first; rows innermost, for reaction_rows. Kept in the work block while (u, i)
+ * holds. */
 static const double *rows_block(const Model *m, double u, int i) {
     double *work = m->work, *b = work + W_BLOCK + 4 * (size_t)m->nsc;
     if (work[W_ROWS_VALID] != 0.0 && work[W_ROWS_U] == u && work[W_ROWS_I] == (double)i) return b;
@@ -601,12 +602,14 @@ static const double *rows_block(const Model *m, double u, int i) {
         if (wk == 0.0) continue;
         const double *y0 = m->rows_y + i * node + k * n, *y1 = y0 + node;
         const double *d0 = m->rows_d + i * node + k * n, *d1 = d0 + node;
-        for (size_t j = 0; j < n; j++) {
-            b[j] += wk * y0[j];
-            b[n + j] += wk * y1[j];
-            b[2 * n + j] += wk * d0[j];
-            b[3 * n + j] += wk * d1[j];
-        }
+        for (int r = 0; r < m->nr; r++) /* the tables' [NR][NB] -> [NB][NR] */
+            for (int a = 0; a < m->nb; a++) {
+                size_t j = (size_t)r * m->nb + a, o = (size_t)a * m->nr + r;
+                b[o] += wk * y0[j];
+                b[n + o] += wk * y1[j];
+                b[2 * n + o] += wk * d0[j];
+                b[3 * n + o] += wk * d1[j];
+            }
     }
     double h = m->h;
     for (size_t j = 0; j < n; j++) { /* -> (t / h, (secant - d0) / h - t, d0, y0) */
@@ -623,22 +626,58 @@ static const double *rows_block(const Model *m, double u, int i) {
     return b;
 }
 
+#if defined(__GNUC__) /* gcc, clang, mingw: vector extensions */
+typedef double quad __attribute__((vector_size(32)));
+#define ROW_BLOCK 4 /* rows a quad holds: SSE2 takes it as two pairs, AVX as one register */
+#else
+#define ROW_BLOCK 0
+#endif
+#if defined(__GNUC__) && defined(__x86_64__) && defined(__linux__) && !defined(__clang__) && \
+    !defined(CORNER_NO_ISA_CLONES) /* -DCORNER_NO_ISA_CLONES: the baseline only (a test's) */
+#define ISA_CLONES __attribute__((target_clones("avx2", "default"))) /* chosen at load (ifunc) */
+#else
+#define ISA_CLONES
+#endif
+
 /* rows(s, u) @ x (suspension.tables.Spline.dot): per power, the coefficients times the basis,
- * then the cubic in travel. */
+ * then the cubic in travel. Four rows go together, the basis innermost: each row's sums run
+ * in basis order as in the plain loop (the same bits: a multiply, then an add, never fused),
+ * but one instruction serves two rows (SSE2) or four (AVX2, where the processor has it). */
+ISA_CLONES
 static void reaction_rows(const Model *m, double s, double u, const double *x, double *out) {
     int i = (int)((s - m->s0) / m->h);
     i = i < 0 ? 0 : (i > m->ni - 1 ? m->ni - 1 : i);
     double t = s - (m->s0 + i * m->h);
     size_t n = (size_t)m->nr * m->nb;
     const double *b = rows_block(m, u, i);
-    for (int r = 0; r < m->nr; r++) {
-        const double *c0 = b + (size_t)r * m->nb, *c1 = c0 + n, *c2 = c1 + n, *c3 = c2 + n;
+    int nr = m->nr, nb = m->nb, r = 0;
+#if ROW_BLOCK
+    for (; r + ROW_BLOCK <= nr; r += ROW_BLOCK) {
+        quad c0 = {0.0, 0.0, 0.0, 0.0}, c1 = c0, c2 = c0, c3 = c0;
+        for (int k = 0; k < nb; k++) {
+            const double *q = b + (size_t)k * nr + r;
+            quad xk = {x[k], x[k], x[k], x[k]}, q0, q1, q2, q3; /* memcpy: unaligned loads */
+            memcpy(&q0, q, sizeof q0);
+            memcpy(&q1, q + n, sizeof q1);
+            memcpy(&q2, q + 2 * n, sizeof q2);
+            memcpy(&q3, q + 3 * n, sizeof q3);
+            c0 += q0 * xk;
+            c1 += q1 * xk;
+            c2 += q2 * xk;
+            c3 += q3 * xk;
+        }
+        quad tt = {t, t, t, t}, y = ((c0 * tt + c1) * tt + c2) * tt + c3;
+        memcpy(out + r, &y, sizeof y);
+    }
+#endif
+    for (; r < nr; r++) {
         double c[4] = {0.0, 0.0, 0.0, 0.0};
-        for (int k = 0; k < m->nb; k++) {
-            c[0] += c0[k] * x[k];
-            c[1] += c1[k] * x[k];
-            c[2] += c2[k] * x[k];
-            c[3] += c3[k] * x[k];
+        for (int k = 0; k < nb; k++) {
+            const double *q = b + (size_t)k * nr + r;
+            c[0] += q[0] * x[k];
+            c[1] += q[n] * x[k];
+            c[2] += q[2 * n] * x[k];
+            c[3] += q[3 * n] * x[k];
         }
         out[r] = ((c[0] * t + c[1]) * t + c[2]) * t + c[3];
     }

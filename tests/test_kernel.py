@@ -183,10 +183,10 @@ def test_motions_step_the_same_in_c_and_in_python(name, motion):
 
 
 @pytest.mark.parametrize("motion", ("heave bump with lift-off", "moving rack"))
-def test_the_processor_specific_rows_give_the_baselines_bits(tmp_path, motion):
-    """reaction_rows has an AVX2 clone, chosen at load where the processor has it
-    (target_clones); -DCORNER_NO_ISA_CLONES builds the SSE2 baseline alone. Both multiply
-    then add in the same order: every output the same bits, the rack moving or not."""
+def test_the_processor_specific_clones_give_the_baselines_bits(tmp_path, motion):
+    """The reaction rows and the scalars' cubic have AVX2 clones, chosen at load where the
+    processor has them (target_clones); -DCORNER_NO_ISA_CLONES builds the SSE2 baseline alone.
+    Both multiply then add in the same order: the same bits at every step, rack moving or not."""
     baseline = kernel.open_library(kernel.compile_library(tmp_path / "baseline.so", ("-DCORNER_NO_ISA_CLONES",)))
     runs = []
     for lib in (None, baseline):

@@ -230,23 +230,55 @@ static const double *rack_block(const Model *m, double u, int i) {
     return b;
 }
 
+#if defined(__GNUC__) /* gcc, clang, mingw: vector extensions */
+typedef double quad __attribute__((vector_size(32)));
+#define ROW_BLOCK 4 /* rows a quad holds: SSE2 takes it as two pairs, AVX as one register */
+#else
+#define ROW_BLOCK 0
+#endif
+#if defined(__GNUC__) && defined(__x86_64__) && defined(__linux__) && !defined(__clang__) && \
+    !defined(CORNER_NO_ISA_CLONES) /* -DCORNER_NO_ISA_CLONES: the baseline only (a test's) */
+#define ISA_CLONES __attribute__((target_clones("avx2", "default"))) /* chosen at load (ifunc) */
+#else
+#define ISA_CLONES
+#endif
+
+/* t^3 c0 + t^2 c1 + t c2 + c3 element by element, four at a time in a quad (two SSE2 pairs, or
+ * one AVX2 register in that clone): the same bits as one at a time. */
+ISA_CLONES
+static void cubic(int n, double t, const double *c0, const double *c1, const double *c2,
+                  const double *c3, double *out) {
+    double t3 = t * t * t, t2 = t * t;
+    int j = 0;
+#if ROW_BLOCK
+    quad q3 = {t3, t3, t3, t3}, q2 = {t2, t2, t2, t2}, q1 = {t, t, t, t};
+    for (; j + 4 <= n; j += 4) {
+        quad a, b, c, d, y;
+        memcpy(&a, c0 + j, sizeof a);
+        memcpy(&b, c1 + j, sizeof b);
+        memcpy(&c, c2 + j, sizeof c);
+        memcpy(&d, c3 + j, sizeof d);
+        y = q3 * a + q2 * b + q1 * c + d;
+        memcpy(out + j, &y, sizeof y);
+    }
+#endif
+    for (; j < n; j++) out[j] = t3 * c0[j] + t2 * c1[j] + t * c2[j] + c3[j];
+}
+
 /* Scalars at (s, u): suspension.tables.Tables.scalars. */
 static void scalars(const Model *m, double s, double u, double *out) {
     int i = (int)((s - m->s0) / m->h);
     i = i < 0 ? 0 : (i > m->ni - 1 ? m->ni - 1 : i);
     double t = s - (m->s0 + i * m->h);
-    double t3 = t * t * t, t2 = t * t;
     int nsc = m->nsc;
     if (m->nu == 1) {
         size_t power = (size_t)m->ni * nsc;
         const double *c = m->coef + (size_t)i * nsc;
-        for (int j = 0; j < nsc; j++)
-            out[j] = t3 * c[j] + t2 * c[power + j] + t * c[2 * power + j] + c[3 * power + j];
+        cubic(nsc, t, c, c + power, c + 2 * power, c + 3 * power, out);
         return;
     }
     const double *b = rack_block(m, u, i);
-    for (int j = 0; j < nsc; j++)
-        out[j] = t3 * b[j] + t2 * b[nsc + j] + t * b[2 * nsc + j] + b[3 * nsc + j];
+    cubic(nsc, t, b, b + nsc, b + 2 * nsc, b + 3 * nsc, out);
 }
 
 /* -- force laws (suspension.forces) --------------------------------------------------------- */
@@ -625,19 +657,6 @@ static const double *rows_block(const Model *m, double u, int i) {
     work[W_ROWS_I] = (double)i;
     return b;
 }
-
-#if defined(__GNUC__) /* gcc, clang, mingw: vector extensions */
-typedef double quad __attribute__((vector_size(32)));
-#define ROW_BLOCK 4 /* rows a quad holds: SSE2 takes it as two pairs, AVX as one register */
-#else
-#define ROW_BLOCK 0
-#endif
-#if defined(__GNUC__) && defined(__x86_64__) && defined(__linux__) && !defined(__clang__) && \
-    !defined(CORNER_NO_ISA_CLONES) /* -DCORNER_NO_ISA_CLONES: the baseline only (a test's) */
-#define ISA_CLONES __attribute__((target_clones("avx2", "default"))) /* chosen at load (ifunc) */
-#else
-#define ISA_CLONES
-#endif
 
 /* rows(s, u) @ x (suspension.tables.Spline.dot): per power, the coefficients times the basis,
  * then the cubic in travel. Four rows go together, the basis innermost: each row's sums run

@@ -62,6 +62,7 @@ run the FMU outside Python; they are gone (the shim asks the interpreter it runs
 
 from __future__ import annotations
 
+import hashlib
 import os
 import platform
 import shutil
@@ -219,6 +220,22 @@ def compile_shim(output: Path) -> None:
     """
     compiler = find_compiler()
     files = [NATIVE_DIR / name for name in SHIM_SOURCES + SHIM_HEADERS] + [kernel.SOURCE, kernel.HEADER]
+    key = hashlib.sha256(repr((compiler, CFLAGS, LDFLAGS, LIBS)).encode())
+    for path in files:
+        key.update(path.read_bytes())
+    key = key.hexdigest()
+    if key not in _compiled_shims:
+        _compiled_shims[key] = _compile(compiler, files)
+    output.write_bytes(_compiled_shims[key])
+    output.chmod(0o755)
+
+
+#: the shim's bytes by the hash of its compiler, flags and sources: every FMU of a process gets
+#: the same library (fixed flags: the same sources give the same bytes), compiled once
+_compiled_shims = {}
+
+
+def _compile(compiler, files):
     with tempfile.TemporaryDirectory(prefix="suspension_fmu_shim_") as tmp:
         for path in files:
             shutil.copyfile(path, Path(tmp, path.name))
@@ -230,8 +247,7 @@ def compile_shim(output: Path) -> None:
             raise RuntimeError(
                 f"compiling the FMU shim failed ({' '.join(command)}):\n{result.stderr}"
             )
-        shutil.copyfile(Path(tmp, "shim.so"), output)
-    output.chmod(0o755)
+        return Path(tmp, "shim.so").read_bytes()
 
 
 def install_shim(fmu_dir: Path, model_identifier: str, *, guid: str, real_variables: int) -> None:

@@ -28,6 +28,7 @@ refuses the other's with a message (the GUIDs differ).
 """
 
 import dataclasses
+import hashlib
 import importlib.metadata
 import os
 import shutil
@@ -145,6 +146,22 @@ def compile_library(output, platform="linux64"):
             raise RuntimeError(f"no {WIN64_COMPILER} (apt-get install gcc-mingw-w64-x86-64)")
     else:
         compiler, flags, libs = native.find_compiler(), CFLAGS, LIBS
+    key = hashlib.sha256(repr((compiler, flags, libs)).encode())
+    for path in SOURCES + HEADERS:
+        key.update(path.read_bytes())
+    key = key.hexdigest()
+    if key not in _compiled:
+        _compiled[key] = _compile(compiler, flags, libs)
+    Path(output).write_bytes(_compiled[key])
+    Path(output).chmod(0o755)
+
+
+#: the binary's bytes by the hash of its compiler, flags and sources: the model is in the data
+#: file, so every native FMU of a process has the same binary, compiled once per platform
+_compiled = {}
+
+
+def _compile(compiler, flags, libs):
     with tempfile.TemporaryDirectory(prefix="corner_fmu_") as tmp:
         for path in SOURCES + HEADERS:
             shutil.copyfile(path, Path(tmp, path.name))
@@ -154,8 +171,7 @@ def compile_library(output, platform="linux64"):
                                 env=dict(os.environ, LC_ALL="C", SOURCE_DATE_EPOCH="0"))
         if result.returncode != 0:
             raise RuntimeError(f"compiling the native FMU failed ({' '.join(command)}):\n{result.stderr}")
-        shutil.copyfile(Path(tmp, "fmu.so"), output)
-    Path(output).chmod(0o755)
+        return Path(tmp, "fmu.so").read_bytes()
 
 
 def sources_digest(model_path, variant):

@@ -36,8 +36,10 @@ ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
 FILE_MODE = 0o644
 BINARY_MODE = 0o755
 
-#: zlib compression level (fixed so the output does not depend on zipfile's default).
-COMPRESS_LEVEL = 9
+#: zlib compression level (fixed so the output does not depend on zipfile's default). 6, not 9:
+#: on hmmwv_front's 27 MB of tables and binaries level 9 took 2.7 s against 0.74 s for a file
+#: 0.2 % smaller.
+COMPRESS_LEVEL = 6
 
 #: Entries never put into an FMU: byte-code caches differ from build to build.
 SKIPPED_DIRECTORIES = {"__pycache__"}
@@ -61,7 +63,7 @@ def write_reproducible_zip(src_dir: Path, fmu_path: Path) -> None:
     """Zip the content of `src_dir` into `fmu_path` so that equal content gives equal bytes.
 
     Entries are sorted by name, carry the timestamp 1980-01-01 00:00:00, Unix permissions
-    0644 (0755 under binaries/), no extra fields and no comment, and are deflated at level 9.
+    0644 (0755 under binaries/), no extra fields and no comment, and are deflated at level 6.
     Directories get no entries of their own (FMI does not need them); ``__pycache__`` and
     ``*.pyc`` are left out. The archive is written to a temporary file beside `fmu_path` and
     then moved over it, so `fmu_path` never holds a half-written FMU. `fmu_path` must lie

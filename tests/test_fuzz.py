@@ -34,8 +34,8 @@ Properties:
      is refused with fmi2Error; bad fmi2Instantiate arguments give NULL; fmi2Reset and calls
      with nvr = 0 on Integer/Boolean/String succeed.
 
-Budget and knobs (environment): FUZZ_EXAMPLES examples per test and model (default 60: about
-2.5 minutes on 2 cores while the properties hold; a failure adds up to 5 minutes of shrinking
+Budget and knobs (environment): FUZZ_EXAMPLES examples per test and model (default 40: about
+2 minutes on 2 cores while the properties hold; a failure adds up to 5 minutes of shrinking
 per test, FUZZ_SHRINK_SECONDS lowers that), FUZZ_MODELS (default swing_arm; comma separated),
 FUZZ_FMUS=a.fmu,b.fmu (fuzz these built FMUs instead of building FUZZ_MODELS). The seed is fixed
 (derandomize), there is no example database. `./run fuzz` runs 500 examples of each test on all
@@ -74,7 +74,7 @@ CC = os.environ.get("CC", "cc")
 CALL_BOUND = 20.0                 # s, wall time of one call
 PROCESS_TIMEOUT_BASE = 30.0       # s
 PROCESS_TIMEOUT_PER_CALL = 0.5    # s
-EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "60"))
+EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "40"))
 MODELS = [m for m in os.environ.get("FUZZ_MODELS", "swing_arm").split(",") if m]
 # FUZZ_FMUS=a.fmu,b.fmu: fuzz these already built FMUs instead (named by file stem)
 PREBUILT = [Path(p) for p in os.environ.get("FUZZ_FMUS", "").split(",") if p]

@@ -220,19 +220,26 @@ def compile_shim(output: Path) -> None:
     """
     compiler = find_compiler()
     files = [NATIVE_DIR / name for name in SHIM_SOURCES + SHIM_HEADERS] + [kernel.SOURCE, kernel.HEADER]
-    key = hashlib.sha256(repr((compiler, CFLAGS, LDFLAGS, LIBS)).encode())
-    for path in files:
-        key.update(path.read_bytes())
-    key = key.hexdigest()
-    if key not in _compiled_shims:
-        _compiled_shims[key] = _compile(compiler, files)
-    output.write_bytes(_compiled_shims[key])
+    shim = compiled_once((compiler, CFLAGS, LDFLAGS, LIBS), files, lambda: _compile(compiler, files))
+    output.write_bytes(shim)
     output.chmod(0o755)
 
 
-#: the shim's bytes by the hash of its compiler, flags and sources: every FMU of a process gets
-#: the same library (fixed flags: the same sources give the same bytes), compiled once
-_compiled_shims = {}
+#: compiled binaries by the hash of their compiler, flags and sources
+_compiled = {}
+
+
+def compiled_once(settings, files, compile):
+    """The bytes `compile()` returns, called once per process for the same `settings` (compiler,
+    flags, libraries) and contents of `files`: with fixed flags the same sources give the same
+    bytes, so every FMU a process builds (the shim, a native FMU's binary) shares one compile."""
+    key = hashlib.sha256(repr(settings).encode())
+    for path in files:
+        key.update(path.read_bytes())
+    key = key.hexdigest()
+    if key not in _compiled:
+        _compiled[key] = compile()
+    return _compiled[key]
 
 
 def _compile(compiler, files):

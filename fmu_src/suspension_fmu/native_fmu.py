@@ -28,7 +28,6 @@ refuses the other's with a message (the GUIDs differ).
 """
 
 import dataclasses
-import hashlib
 import importlib.metadata
 import os
 import shutil
@@ -146,19 +145,11 @@ def compile_library(output, platform="linux64"):
             raise RuntimeError(f"no {WIN64_COMPILER} (apt-get install gcc-mingw-w64-x86-64)")
     else:
         compiler, flags, libs = native.find_compiler(), CFLAGS, LIBS
-    key = hashlib.sha256(repr((compiler, flags, libs)).encode())
-    for path in SOURCES + HEADERS:
-        key.update(path.read_bytes())
-    key = key.hexdigest()
-    if key not in _compiled:
-        _compiled[key] = _compile(compiler, flags, libs)
-    Path(output).write_bytes(_compiled[key])
+    # the model is in the data file: every native FMU has the same binary per platform
+    binary = native.compiled_once((compiler, flags, libs), SOURCES + HEADERS,
+                                  lambda: _compile(compiler, flags, libs))
+    Path(output).write_bytes(binary)
     Path(output).chmod(0o755)
-
-
-#: the binary's bytes by the hash of its compiler, flags and sources: the model is in the data
-#: file, so every native FMU of a process has the same binary, compiled once per platform
-_compiled = {}
 
 
 def _compile(compiler, flags, libs):

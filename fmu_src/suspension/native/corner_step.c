@@ -232,9 +232,9 @@ static const double *rack_block(const Model *m, double u, int i) {
 
 #if defined(__GNUC__) /* gcc, clang, mingw: vector extensions */
 typedef double quad __attribute__((vector_size(32)));
-#define ROW_BLOCK 4 /* rows a quad holds: SSE2 takes it as two pairs, AVX as one register */
+#define QUAD 4 /* doubles a quad holds: SSE2 takes it as two pairs, AVX as one register */
 #else
-#define ROW_BLOCK 0
+#define QUAD 0 /* no vector types: one value at a time */
 #endif
 #if defined(__GNUC__) && defined(__x86_64__) && defined(__linux__) && !defined(__clang__) && \
     !defined(CORNER_NO_ISA_CLONES) /* -DCORNER_NO_ISA_CLONES: the baseline only (a test's) */
@@ -250,9 +250,9 @@ static void cubic(int n, double t, const double *c0, const double *c1, const dou
                   const double *c3, double *out) {
     double t3 = t * t * t, t2 = t * t;
     int j = 0;
-#if ROW_BLOCK
+#if QUAD
     quad q3 = {t3, t3, t3, t3}, q2 = {t2, t2, t2, t2}, q1 = {t, t, t, t};
-    for (; j + 4 <= n; j += 4) {
+    for (; j + QUAD <= n; j += QUAD) {
         quad a, b, c, d, y;
         memcpy(&a, c0 + j, sizeof a);
         memcpy(&b, c1 + j, sizeof b);
@@ -670,8 +670,8 @@ static void reaction_rows(const Model *m, double s, double u, const double *x, d
     size_t n = (size_t)m->nr * m->nb;
     const double *b = rows_block(m, u, i);
     int nr = m->nr, nb = m->nb, r = 0;
-#if ROW_BLOCK
-    for (; r + ROW_BLOCK <= nr; r += ROW_BLOCK) {
+#if QUAD
+    for (; r + QUAD <= nr; r += QUAD) {
         quad c0 = {0.0, 0.0, 0.0, 0.0}, c1 = c0, c2 = c0, c3 = c0;
         for (int k = 0; k < nb; k++) {
             const double *q = b + (size_t)k * nr + r;
